@@ -1,0 +1,36 @@
+"""The 30-joint reduced SOMA skeleton (somaskel30) the 369-d features are defined on.
+
+Joint order and parents follow ../shared/docs/MOTION_FORMAT.md; everything that indexes joints by name
+imports it from here.
+"""
+
+import numpy as np
+
+JOINT_NAMES = (
+    "Hips", "Spine1", "Spine2", "Chest", "Neck1", "Neck2", "Head", "Jaw", "LeftEye", "RightEye",
+    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftHandThumbEnd", "LeftHandMiddleEnd",
+    "RightShoulder", "RightArm", "RightForeArm", "RightHand", "RightHandThumbEnd", "RightHandMiddleEnd",
+    "LeftLeg", "LeftShin", "LeftFoot", "LeftToeBase",
+    "RightLeg", "RightShin", "RightFoot", "RightToeBase",
+)
+PARENTS = (-1, 0, 1, 2, 3, 4, 5, 6, 6, 6, 3, 10, 11, 12, 13, 13, 3, 16, 17, 18, 19, 19, 0, 22, 23, 24, 0, 26, 27, 28)
+NUM_JOINTS = len(JOINT_NAMES)
+
+JOINT_INDEX = {name: index for index, name in enumerate(JOINT_NAMES)}
+PELVIS = JOINT_INDEX["Hips"]
+LEFT_HIP = JOINT_INDEX["LeftLeg"]
+RIGHT_HIP = JOINT_INDEX["RightLeg"]
+# Order of the four contact channels in dims 365:369.
+FOOT_JOINTS = (JOINT_INDEX["LeftFoot"], JOINT_INDEX["LeftToeBase"], JOINT_INDEX["RightFoot"], JOINT_INDEX["RightToeBase"])
+TOE_JOINTS = (JOINT_INDEX["LeftToeBase"], JOINT_INDEX["RightToeBase"])
+
+
+def bone_offsets(rest_joints: np.ndarray) -> np.ndarray:
+    """Rest-pose offset of every joint from its parent, [30, 3]; the root's offset is its rest position."""
+    rest_joints = np.asarray(rest_joints, np.float32)
+    if rest_joints.shape != (NUM_JOINTS, 3):
+        raise ValueError(f"rest_joints: expected shape ({NUM_JOINTS}, 3), got {rest_joints.shape}")
+    parents = np.array(PARENTS)
+    offsets = rest_joints.copy()
+    offsets[1:] -= rest_joints[parents[1:]]
+    return offsets
