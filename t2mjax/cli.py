@@ -1,0 +1,402 @@
+"""The `t2mjax` command line: argument parsing and validation, then one library call per subcommand.
+
+Nothing heavy is imported at module level (no jax, no torch), so `t2mjax --help` is instant and works in
+an environment without torch. Each subcommand's `run_*` function imports its library lazily.
+"""
+
+import argparse
+import importlib
+import json
+import math
+import os
+import pathlib
+import sys
+
+HUB_REPO_ID = "mpilligua/car-t2m-decoupled-v18"
+# What the published repository holds (model card, "Checkpoints"); CLIP is not in it.
+PUBLISHED_FILES = (
+    "ctrl_head_v18/ctrl_best.pth",
+    "GPT_t2m_window_walkjog_v1/net_last.pth",
+    "vqvae.pth",
+    "bones_stats/Mean.npy",
+    "bones_stats/Std.npy",
+    "bones_stats/ActiveDims.npy",
+    "bones_stats/ConstFill.npy",
+)
+DEFAULT_FRAMES = 200
+BUNDLE_ENV = "T2MJAX_BUNDLE"
+TRAINABLE = ("controller", "gpt", "vq")
+JOB_KEYS = {"caption", "waypoints", "frames", "seed", "name"}
+
+
+class CommandUnavailable(RuntimeError):
+    """The library function behind a subcommand is not in this build (or lacks an optional package)."""
+
+
+# ---------------------------------------------------------------- argument types (argparse `type=`)
+
+def positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+    return value
+
+
+def seed_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {text!r}") from None
+    if not 0 <= value < 2 ** 32:
+        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {value}")
+    return value
+
+
+def port_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be an integer in [1, 65535], got {text!r}")
+    return value
+
+
+def positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return value
+
+
+def caption_text(text):
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+def _waypoints_type(text):
+    from t2mjax import constraints  # numpy only; the parser and its rules live there
+
+    try:
+        return constraints.parse_waypoints(text)
+    except ValueError as error:  # argparse already names the argument
+        raise argparse.ArgumentTypeError(str(error).removeprefix("waypoints: ")) from None
+
+
+def _suffix(suffix):
+    def check(text):
+        if pathlib.Path(text).suffix.lower() != suffix:
+            raise argparse.ArgumentTypeError(f"must be a {suffix} file name, got {text!r}")
+        return text
+    return check
+
+
+def _existing_file(text):
+    if not os.path.isfile(text):
+        raise argparse.ArgumentTypeError(f"no such file: {text!r}")
+    return text
+
+
+def _existing_dir(text):
+    if not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"no such directory: {text!r}")
+    return text
+
+
+def _existing_path(text):
+    if not os.path.exists(text):
+        raise argparse.ArgumentTypeError(f"no such file or directory: {text!r}")
+    return text
+
+
+def parse_jobs(path, default_frames=DEFAULT_FRAMES):
+    """Read a jobs .jsonl: one JSON object per non-empty line with "caption" (required), "waypoints"
+    ('frame,x,z;...' or [[frame, x, z], ...]), "frames", "seed", "name". Returns a list of dicts whose
+    "waypoints" is a t2mjax.constraints.ConstraintList checked against the job's frames."""
+    from t2mjax import constraints
+
+    jobs = []
+    with open(path) as stream:
+        for number, line in enumerate(stream, 1):
+            if not line.strip():
+                continue
+            where = f"{path}:{number}"
+            try:
+                job = json.loads(line)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"{where}: not valid JSON ({error.msg})") from None
+            if not isinstance(job, dict):
+                raise ValueError(f"{where}: each line must be a JSON object")
+            unknown = sorted(set(job) - JOB_KEYS)
+            if unknown:
+                raise ValueError(f"{where}: unknown keys {unknown}; allowed {sorted(JOB_KEYS)}")
+            caption = job.get("caption")
+            if not isinstance(caption, str) or not caption.strip():
+                raise ValueError(f"{where}: caption must be a non-empty string")
+            frames = job.get("frames", default_frames)
+            if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+                raise ValueError(f"{where}: frames must be an integer >= 1, got {frames!r}")
+            seed = job.get("seed", 0)
+            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 32:
+                raise ValueError(f"{where}: seed must be an integer in [0, 2**32), got {seed!r}")
+            raw = job.get("waypoints", [])
+            try:
+                if isinstance(raw, str):
+                    waypoints = constraints.parse_waypoints(raw)
+                elif isinstance(raw, list) and all(isinstance(item, list) and len(item) == 3 for item in raw):
+                    waypoints = constraints.from_waypoints(raw)
+                else:
+                    raise ValueError(f"waypoints: expected 'frame,x,z;...' or [[frame, x, z], ...], got {raw!r}")
+                waypoints.validate(frames)
+            except ValueError as error:
+                raise ValueError(f"{where}: {error}") from None
+            name = job.get("name", f"job{len(jobs):05d}")
+            if not isinstance(name, str) or not name or os.sep in name or name.startswith("."):
+                raise ValueError(f"{where}: name must be a plain file name, got {name!r}")
+            jobs.append({"caption": caption, "waypoints": waypoints, "frames": frames, "seed": seed, "name": name})
+    if not jobs:
+        raise ValueError(f"{path}: no jobs (one JSON object per line expected)")
+    names = [job["name"] for job in jobs]
+    duplicated = sorted({n for n in names if names.count(n) > 1})
+    if duplicated:
+        raise ValueError(f"{path}: job names must be unique; repeated: {duplicated}")
+    return jobs
+
+
+# ---------------------------------------------------------------- library dispatch
+
+def _library_function(module_name, function_name, command):
+    """Import module_name lazily and return its function, or say clearly why this command cannot run."""
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        if error.name and (module_name == error.name or module_name.startswith(error.name + ".")):
+            raise CommandUnavailable(f"t2mjax {command}: {module_name} is not part of this build yet") from None
+        raise CommandUnavailable(f"t2mjax {command}: needs the Python package {error.name!r}, which is not "
+                                 f"installed") from None
+    function = getattr(module, function_name, None)
+    if function is None:
+        raise CommandUnavailable(f"t2mjax {command}: {module_name}.{function_name} is not part of this build yet")
+    return function
+
+
+def run_convert(args):
+    build = _library_function("convert.build_bundle", "build_bundle", "convert")
+    build(assets=args.assets, clip=args.clip, out=args.out, force=args.force)
+    return 0
+
+
+def unreachable_paragraph(assets, repo_id, cause):
+    return (
+        f"t2mjax setup: the Hugging Face hub is unreachable from here, so the published files of {repo_id} "
+        f"could not be fetched ({cause}). Fetch them on a machine with network access using the model card's "
+        f"command\n"
+        f"    huggingface-cli download {repo_id} --local-dir ./decoupled_assets --local-dir-use-symlinks=False\n"
+        f"(with a recent huggingface_hub: hf download {repo_id} --local-dir ./decoupled_assets), copy that "
+        f"folder here (it holds ctrl_head_v18/, GPT_t2m_window_walkjog_v1/, vqvae.pth and bones_stats/), and "
+        f"build the bundle with\n"
+        f"    t2mjax convert --assets {assets} --clip FILE --out BUNDLE\n"
+        f"where FILE is OpenAI's CLIP ViT-B-32.pt (or a transformers openai/clip-vit-base-patch32 folder; "
+        f"CLIP is not in that repository) and BUNDLE the directory to create."
+    )
+
+
+def fetch_published_assets(assets, repo_id=HUB_REPO_ID, timeout_s=10.0):
+    """Download the published files into `assets` with huggingface_hub; returns the missing file names.
+
+    A metadata request with `timeout_s` comes first: snapshot_download alone falls back silently to an
+    existing local folder when the hub is down, which would hide the failure.
+    """
+    import huggingface_hub
+
+    huggingface_hub.HfApi().model_info(repo_id, timeout=timeout_s)
+    huggingface_hub.snapshot_download(repo_id, local_dir=assets, etag_timeout=timeout_s)
+    return [name for name in PUBLISHED_FILES if not os.path.isfile(os.path.join(assets, name))]
+
+
+def run_setup(args):
+    try:
+        import huggingface_hub  # noqa: F401  (optional dependency: t2mjax[hub])
+    except ModuleNotFoundError:
+        print(unreachable_paragraph(args.assets, args.repo_id, "huggingface_hub is not installed; "
+                                    "pip install 't2mjax[hub]'"), file=sys.stderr)
+        return 1
+    try:
+        missing = fetch_published_assets(args.assets, args.repo_id, args.timeout)
+    except Exception as error:  # any failure to reach or read the hub gets the same guidance
+        print(unreachable_paragraph(args.assets, args.repo_id, f"{type(error).__name__}: {error}"), file=sys.stderr)
+        return 1
+    if missing:
+        print(f"t2mjax setup: {args.repo_id} was downloaded to {args.assets} but lacks {missing}; "
+              f"the published layout has changed, so convert cannot run", file=sys.stderr)
+        return 1
+    print(f"t2mjax setup: published files are in {args.assets}")
+    if args.clip is None or args.out is None:
+        print(f"next: t2mjax convert --assets {args.assets} --clip FILE --out BUNDLE "
+              f"(FILE: OpenAI's CLIP ViT-B-32.pt)")
+        return 0
+    return run_convert(args)
+
+
+def run_generate(args):
+    generate = _library_function("t2mjax.engine", "generate_to_files", "generate")
+    generate(bundle_dir=args.bundle, caption=args.caption, waypoints=args.waypoints, frames=args.frames,
+             seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units)
+    return 0
+
+
+def run_batch(args):
+    generate_batch = _library_function("t2mjax.engine", "generate_batch_to_files", "batch")
+    generate_batch(bundle_dir=args.bundle, jobs=args.jobs_parsed, out_dir=args.out, batch_size=args.batch_size,
+                   mp4=args.mp4, bvh=args.bvh, force=args.force)
+    return 0
+
+
+def run_render(args):
+    render = _library_function("t2mjax.render", "render_clip_file", "render")
+    render(args.clip, mp4=args.mp4, gif=args.gif)
+    return 0
+
+
+def run_train(args):
+    train = _library_function(f"train.{args.component}", "train", "train")
+    train(data=args.data, out=args.out, steps=args.steps, seed=args.seed, bundle_dir=args.bundle, force=args.force)
+    return 0
+
+
+def run_demo(args):
+    serve = _library_function("t2mjax.demo", "serve", "demo")
+    serve(bundle_dir=args.bundle, host=args.host, port=args.port)
+    return 0
+
+
+# ---------------------------------------------------------------- parser
+
+def _add_bundle(parser):
+    default = os.environ.get(BUNDLE_ENV)
+    parser.add_argument("--bundle", type=_existing_dir, default=default, required=default is None,
+                        help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV})")
+
+
+def build_parser():
+    parser = argparse.ArgumentParser(prog="t2mjax", description="Path-controllable text-to-motion in JAX.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    convert = commands.add_parser("convert", help="build a bundle from the published PyTorch files",
+                                  description="Convert the published checkpoints (verifying their md5s) into a bundle.")
+    convert.add_argument("--assets", required=True, type=_existing_dir,
+                         help="folder with ctrl_head_v18/, GPT_t2m_window_walkjog_v1/, vqvae.pth, bones_stats/")
+    convert.add_argument("--clip", required=True, type=_existing_path,
+                         help="OpenAI CLIP ViT-B-32.pt, or a transformers openai/clip-vit-base-patch32 folder")
+    convert.add_argument("--out", required=True, help="bundle directory to create")
+    convert.add_argument("--force", action="store_true", help="replace an existing bundle")
+    convert.set_defaults(run=run_convert, command_parser=convert)
+
+    setup = commands.add_parser("setup", help="download the published files (and convert them)",
+                                description="Fetch the published files from the Hugging Face hub into --assets; "
+                                            "with --clip and --out, convert them into a bundle.")
+    setup.add_argument("--assets", required=True, help="folder to download into")
+    setup.add_argument("--clip", type=_existing_path, help="CLIP checkpoint for the conversion step")
+    setup.add_argument("--out", help="bundle directory to create after downloading")
+    setup.add_argument("--force", action="store_true", help="replace an existing bundle")
+    setup.add_argument("--repo-id", default=HUB_REPO_ID, help=f"hub repository (default {HUB_REPO_ID})")
+    setup.add_argument("--timeout", type=positive_float, default=10.0, help="seconds to wait for the hub (default 10)")
+    setup.set_defaults(run=run_setup, command_parser=setup)
+
+    generate = commands.add_parser("generate", help="one caption and path -> clip.npz (+ mp4/gif/bvh)",
+                                   description="Generate one motion along waypoints.")
+    _add_bundle(generate)
+    generate.add_argument("--caption", required=True, type=caption_text, help="text prompt")
+    generate.add_argument("--waypoints", type=_waypoints_type, default=None,
+                          help="'frame,x,z;...' in frames and metres, e.g. '0,0,0;100,1.5,4;199,0,8'")
+    generate.add_argument("--frames", type=positive_int, default=DEFAULT_FRAMES,
+                          help=f"number of frames T at 30 fps (default {DEFAULT_FRAMES})")
+    generate.add_argument("--seed", type=seed_int, default=0, help="PRNG seed (default 0)")
+    generate.add_argument("--out", required=True, type=_suffix(".npz"), help="output clip .npz")
+    generate.add_argument("--mp4", type=_suffix(".mp4"), help="also render an .mp4")
+    generate.add_argument("--gif", type=_suffix(".gif"), help="also render a .gif")
+    generate.add_argument("--bvh", type=_suffix(".bvh"), help="also export a .bvh")
+    generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
+    generate.set_defaults(run=run_generate, command_parser=generate)
+
+    batch = commands.add_parser("batch", help="many jobs from a .jsonl file, batched",
+                                description="Run every job of a .jsonl file (one JSON object per line: caption, "
+                                            "waypoints, frames, seed, name) in jitted batches.")
+    batch.add_argument("jobs", type=_existing_file, help="jobs .jsonl")
+    _add_bundle(batch)
+    batch.add_argument("--out", required=True, help="output directory (one <name>.npz per job)")
+    batch.add_argument("--batch-size", type=positive_int, default=None, help="jobs per jitted call (default: engine's)")
+    batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
+    batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
+    batch.add_argument("--force", action="store_true", help="replace existing outputs")
+    batch.set_defaults(run=run_batch, command_parser=batch)
+
+    render = commands.add_parser("render", help="clip.npz -> mp4/gif",
+                                 description="Render a clip written by `t2mjax generate`.")
+    render.add_argument("clip", type=_existing_file, help="clip .npz")
+    render.add_argument("--mp4", type=_suffix(".mp4"), help="output .mp4 (default: the clip's name with .mp4)")
+    render.add_argument("--gif", type=_suffix(".gif"), help="output .gif")
+    render.set_defaults(run=run_render, command_parser=render)
+
+    train = commands.add_parser("train", help="train a component with optax",
+                                description="Train the controller, the body GPT or the VQ-VAE.")
+    train.add_argument("component", choices=TRAINABLE)
+    train.add_argument("--data", type=_existing_dir, help="training clips (default: the trainer's)")
+    train.add_argument("--out", required=True, help="output directory for checkpoints")
+    train.add_argument("--steps", type=positive_int, default=None, help="optimiser steps (default: the trainer's)")
+    train.add_argument("--seed", type=seed_int, default=0, help="PRNG seed (default 0)")
+    train.add_argument("--bundle", type=_existing_dir, help="bundle to start from (stats, frozen components)")
+    train.add_argument("--force", action="store_true", help="replace an existing output directory")
+    train.set_defaults(run=run_train, command_parser=train)
+
+    demo = commands.add_parser("demo", help="interactive viewer (viser)",
+                               description="Serve an interactive demo: type a caption, drag waypoints.")
+    _add_bundle(demo)
+    demo.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    demo.add_argument("--port", type=port_int, default=8080, help="port (default 8080)")
+    demo.set_defaults(run=run_demo, command_parser=demo)
+    return parser
+
+
+def parse_args(argv=None):
+    """Parse and cross-check arguments; argparse exits with status 2 and a message on bad input."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    command_parser = args.command_parser
+    if args.command == "generate":
+        from t2mjax import constraints
+
+        args.waypoints = constraints.ConstraintList.empty() if args.waypoints is None else args.waypoints
+        try:
+            args.waypoints.validate(args.frames)
+        except ValueError as error:
+            command_parser.error(f"argument --waypoints: {error} (T = --frames {args.frames})")
+    elif args.command == "batch":
+        try:
+            args.jobs_parsed = parse_jobs(args.jobs)
+        except ValueError as error:
+            command_parser.error(f"argument jobs: {error}")
+    elif args.command == "render" and args.mp4 is None and args.gif is None:
+        args.mp4 = str(pathlib.Path(args.clip).with_suffix(".mp4"))
+    elif args.command == "setup" and (args.clip is None) != (args.out is None):
+        command_parser.error("--clip and --out go together (both: convert after downloading; neither: only download)")
+    return args
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    try:
+        return args.run(args)
+    except CommandUnavailable as error:
+        print(error, file=sys.stderr)
+        return 1
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        print(f"t2mjax {args.command}: error: {error}", file=sys.stderr)
+        return 1
