@@ -1,0 +1,157 @@
+"""Autoregressive token sampling as one pure `lax.while_loop`, apart from any model.
+
+Axes: B batch, V output classes (codes + END), P context tokens given up front, W window tokens,
+M max_tokens (the fixed output buffer).
+
+The loop sees the model through two functions:
+- step_fn(token_B, cache, position) -> (logits_BV, cache): decode one token at absolute `position`;
+- refill_fn(context_BW, cache) -> (logits_BV, cache): rebuild the cache from the condition plus these
+  W tokens at positions 1..W (the sliding window), returning the logits after the last one.
+All rows advance in lockstep (one shared position); a row that produced END keeps being decoded, but its
+outputs are PAD and it no longer counts. The loop stops when every row ended or M tokens exist.
+
+What END means: END ends its row, in the first block and in every later window alike, unless
+`min_tokens` still forbids it (END's logit is masked to -inf while fewer than min_tokens tokens exist).
+The published engine keeps the body going until a length is reached: that is min_tokens = max_tokens.
+"""
+
+import dataclasses
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerOptions:
+    """How to pick tokens. The default is the published choice: plain multinomial over the softmax."""
+
+    max_tokens: int = 50
+    min_tokens: int = 0
+    greedy: bool = False
+    temperature: float = 1.0
+    top_k: Optional[int] = None
+    top_p: Optional[float] = None
+    window: int = 25
+
+    def __post_init__(self):
+        def is_int(value):
+            return isinstance(value, int) and not isinstance(value, bool)
+
+        if not is_int(self.max_tokens) or self.max_tokens < 1:
+            raise ValueError(f"SamplerOptions.max_tokens: must be an int >= 1, got {self.max_tokens!r}")
+        if not is_int(self.min_tokens) or not 0 <= self.min_tokens <= self.max_tokens:
+            raise ValueError(
+                f"SamplerOptions.min_tokens: must be an int in [0, max_tokens] = [0, {self.max_tokens}], "
+                f"got {self.min_tokens!r}"
+            )
+        if not isinstance(self.greedy, bool):
+            raise ValueError(f"SamplerOptions.greedy: must be a bool, got {self.greedy!r}")
+        if not isinstance(self.temperature, (int, float)) or not self.temperature > 0:
+            raise ValueError(f"SamplerOptions.temperature: must be > 0, got {self.temperature!r}")
+        if self.top_k is not None and (not is_int(self.top_k) or self.top_k < 1):
+            raise ValueError(f"SamplerOptions.top_k: must be None or an int >= 1, got {self.top_k!r}")
+        if self.top_p is not None and (not isinstance(self.top_p, (int, float)) or not 0 < self.top_p <= 1):
+            raise ValueError(f"SamplerOptions.top_p: must be None or in (0, 1], got {self.top_p!r}")
+        if not is_int(self.window) or self.window < 1:
+            raise ValueError(f"SamplerOptions.window: must be an int >= 1, got {self.window!r}")
+
+
+class SampleOutput(NamedTuple):
+    ids: jax.Array  # [B, M] int32, PAD after each row's length (END itself is not stored)
+    lengths: jax.Array  # [B] int32, tokens before END (M where a row never ended)
+    steps: jax.Array  # [] int32, loop iterations run (< M when every row ended early)
+
+
+def choose_tokens(logits_BV, key, options, num_tokens, end_id):
+    """Pick one token per row from `logits_BV`, given that `num_tokens` tokens already exist."""
+    logits_BV = logits_BV.astype(jnp.float32)
+    classes_V = jnp.arange(logits_BV.shape[-1])
+    end_forbidden = num_tokens < options.min_tokens
+    logits_BV = jnp.where((classes_V == end_id) & end_forbidden, -jnp.inf, logits_BV)
+    if options.greedy:
+        return jnp.argmax(logits_BV, axis=-1).astype(jnp.int32)
+    logits_BV = logits_BV / options.temperature
+    if options.top_k is not None:
+        kth_B1 = jax.lax.top_k(logits_BV, options.top_k)[0][:, -1:]
+        logits_BV = jnp.where(logits_BV < kth_B1, -jnp.inf, logits_BV)
+    if options.top_p is not None:
+        # Keep the smallest set of most likely classes whose probability reaches top_p.
+        sorted_BV = jnp.sort(logits_BV, axis=-1)[:, ::-1]
+        mass_before_BV = jnp.cumsum(jax.nn.softmax(sorted_BV, axis=-1), axis=-1) - jax.nn.softmax(sorted_BV, axis=-1)
+        kept_BV = mass_before_BV < options.top_p
+        threshold_B1 = jnp.min(jnp.where(kept_BV, sorted_BV, jnp.inf), axis=-1, keepdims=True)
+        logits_BV = jnp.where(logits_BV < threshold_B1, -jnp.inf, logits_BV)
+    return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
+
+
+def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id):
+    """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
+
+    logits_BV are the logits for the first new token (after the prefill of the condition and the P
+    context tokens, which sit at positions 1..P). `max_context` is how many tokens fit after the
+    condition (block_size - 1). When a new token does not fit, refill_fn rebuilds the context from the
+    last `options.window` tokens (the given context counts as history). Step n uses fold_in(key, n).
+    """
+    batch, num_context = context_BP.shape
+    max_tokens, window = options.max_tokens, options.window
+    if num_context > max_context:
+        raise ValueError(f"context_BP: {num_context} tokens exceed max_context = {max_context}")
+    if window >= max_context:
+        raise ValueError(f"options.window: {window} must be < max_context = {max_context}")
+    # A refill happens once the history outgrows one block and a further token is wanted; a buffer too
+    # short for that never traces the refill branch (whose window slice would not fit it).
+    can_slide = num_context + max_tokens >= max_context + 2
+    history_BH = jnp.concatenate(
+        [context_BP.astype(jnp.int32), jnp.full((batch, max_tokens), pad_id, jnp.int32)], axis=1
+    )
+    initial = dict(
+        num_tokens=jnp.int32(0),
+        context_len=jnp.int32(num_context),
+        logits=logits_BV.astype(jnp.float32),
+        cache=cache,
+        history=history_BH,
+        done=jnp.zeros((batch,), bool),
+        lengths=jnp.full((batch,), max_tokens, jnp.int32),
+    )
+
+    def keep_going(state):
+        return (state["num_tokens"] < max_tokens) & ~jnp.all(state["done"])
+
+    def body(state):
+        num_tokens = state["num_tokens"]
+        token_B = choose_tokens(state["logits"], jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
+        ends_now_B = ~state["done"] & (token_B == end_id)
+        done_B = state["done"] | ends_now_B
+        token_B = jnp.where(done_B, pad_id, token_B)
+        history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
+        lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
+        num_tokens = num_tokens + 1
+
+        def skip(cache):
+            return state["logits"], cache
+
+        def advance(cache):
+            logits_BV, cache = step_fn(token_B, cache, state["context_len"] + 1)
+            return logits_BV.astype(jnp.float32), cache
+
+        def slide(cache):
+            start = num_context + num_tokens - window
+            context_BW = jax.lax.dynamic_slice(history_BH, (0, start), (batch, window))
+            logits_BV, cache = refill_fn(context_BW, cache)
+            return logits_BV.astype(jnp.float32), cache
+
+        finished = (num_tokens >= max_tokens) | jnp.all(done_B)
+        fits = state["context_len"] < max_context
+        branch = jnp.where(finished, 0, jnp.where(fits, 1, 2))
+        branches = [skip, advance, slide] if can_slide else [skip, advance]
+        logits_BV, cache = jax.lax.switch(branch, branches, state["cache"])
+        context_len = jnp.where(finished, state["context_len"], jnp.where(fits, state["context_len"] + 1, window))
+        return dict(
+            num_tokens=num_tokens, context_len=context_len, logits=logits_BV, cache=cache,
+            history=history_BH, done=done_B, lengths=lengths_B,
+        )
+
+    final = jax.lax.while_loop(keep_going, body, initial)
+    output = SampleOutput(final["history"][:, num_context:], final["lengths"], final["num_tokens"])
+    return output, final["cache"]
