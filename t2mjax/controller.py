@@ -1,0 +1,447 @@
+"""The trajectory controller: caption + waypoints -> root path, travel heading and yaw offset, one lax.scan.
+
+Axis letters: B batch, T frames, K waypoints (padded, with a mask), D width, H GRU width, S next-waypoint slots.
+
+Angle convention (the one in ../shared/docs/SYSTEM.md and t2mjax/angles.py): every angle here is a psi-convention
+path angle, psi = atan2(dz, dx), so psi = 0 points along +X and psi = pi/2 along +Z. head[t] is the integrated
+travel heading (not wrapped: it is continuous, a full turn ends at 2 pi); delta[t] is facing minus travel,
+wrapped to [-pi, pi). The character faces psi = head + delta; the 369 heading is angles.theta_target(head, delta).
+
+The published controller's code is not public; this is t2mjax's definition of it (SYSTEM.md, "Controller").
+Per frame t the controller sees
+- the state: root (x, z) / position_scale, t / max_frames, (cos head, sin head);
+- the caption feature through `caption_proj` (constant over the clip, so its share of the GRU's input gates is
+  computed once before the scan);
+- the next `num_next` not-yet-reached waypoints (frame > t, in frame order) through one linear projection
+  `next_proj`: per slot (forward, left, dt, required speed, valid), the offset to the waypoint expressed in the
+  current travel frame (rotated by -head, so that steering is a local function of the input), dt in seconds,
+  required speed = distance / max(dt, 1 frame) in units of speed_scale; empty slots are zeros;
+- a constraint memory of all not-yet-visited waypoints (valid and frame > t), read by a one-head attention
+  block `memory`: query from the GRU state, keys and values from tanh-embedded (forward, left, dt, required
+  speed) of each waypoint; with no such waypoint the read is zero.
+GRU input = [state_proj, next_proj, memory read, caption_proj] (this order; the caption rows last). The GRU cell
+follows torch.nn.GRUCell exactly (gate order r, z, n; b_hn inside the reset product):
+    r = sigmoid(x W_ir + b_ir + h W_hr + b_hr),  z = sigmoid(x W_iz + b_iz + h W_hz + b_hz)
+    n = tanh(x W_in + b_in + r * (h W_hn + b_hn)),  h' = (1 - z) * n + z * h
+Heads on h': tanh(head_hidden) -> head_out (3): speed = speed_scale * softplus(o0 + prior_speed) (m/frame, >= 0),
+turn = max_turn_rate * tanh(o1 + prior_turn) (rad/frame), delta = wrap(o2).
+The priors (pursuit_prior=True; zero otherwise) make the GRU a residual over pure pursuit of a lookahead
+waypoint: the first not-yet-visited waypoint that is at least pursuit_radius away or due in more than
+pursuit_skip_frames frames (a near waypoint due later is a stop: it is kept, so the prior waits there), else the
+last one. prior_speed =
+softplus^-1(required speed * max(cos bearing, 0.1) / speed_scale) (o0 = 0 walks at the speed that arrives on
+time, slower while turning; with no waypoint left it is softplus^-1(1e-3): stand); prior_turn = pursuit_gain *
+bearing * min(1, distance / pursuit_radius) (bearing = atan2(left, forward); faded out near the final target,
+so the prior never orbits a waypoint it has reached). Why: trained from scratch on a CPU for minutes, a plain GRU must first
+discover steering and timing; with the prior it starts there and learns the path shape, the facing and the
+stops.
+Integration: emit (P[t], head[t], delta[t]), then head[t+1] = head[t] + turn, P[t+1] = P[t] + speed *
+(cos head[t+1], sin head[t+1]).
+
+Initial state: P[0] = the frame-0 waypoint if there is one, else the explicit `start`, else (0, 0) (a frame-0
+waypoint and a different explicit start is an error). head[0] = `start_heading` if given, else the direction
+from P[0] to the first waypoint after frame 0 that is at least min_heading_distance away, else 0. It is derived,
+not learned: a sparse path's first waypoint is the best available guess of where the walk goes, and a wrong
+guess is corrected by the turn rate within a few frames.
+
+The scan runs a static number of steps (cfg.max_frames unless `num_steps` is given); T is traced, frames >= T
+are computed with the state held, so any T up to num_steps and any waypoint count up to the padded K run
+without recompiling.
+"""
+
+import dataclasses
+import math
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from t2mjax import angles
+
+STATE_FEATURES = 5  # x, z, t, cos head, sin head
+WAYPOINT_FEATURES = 4  # forward, left, dt, required speed
+SLOT_FEATURES = WAYPOINT_FEATURES + 1  # + valid
+NUM_OUTPUTS = 3  # speed, turn, delta
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    caption_dim: int = 512
+    hidden_dim: int = 512
+    caption_embed_dim: int = 256
+    state_embed_dim: int = 64
+    next_embed_dim: int = 128
+    memory_dim: int = 32
+    memory_out_dim: int = 128
+    head_hidden_dim: int = 256
+    num_next: int = 4
+    max_frames: int = 300
+    max_waypoints: int = 300
+    fps: float = 30.0
+    position_scale: float = 4.0  # m: positions and offsets are divided by it
+    speed_scale: float = 0.05  # m/frame: speed = speed_scale * softplus(o0)
+    max_turn_rate: float = 0.25  # rad/frame: turn = max_turn_rate * tanh(o1)
+    min_heading_distance: float = 0.05  # m: nearer waypoints do not set the initial heading
+    pursuit_prior: bool = True
+    pursuit_gain: float = 1.0  # prior turn pre-activation per radian of bearing
+    pursuit_radius: float = 0.08  # m: lookahead distance; the prior turn fades out inside it
+    pursuit_skip_frames: int = 3  # near waypoints due within this many frames are looked past
+
+    def __post_init__(self):
+        for name in ("caption_dim", "hidden_dim", "caption_embed_dim", "state_embed_dim", "next_embed_dim",
+                     "memory_dim", "memory_out_dim", "head_hidden_dim", "num_next", "max_frames", "max_waypoints",
+                     "pursuit_skip_frames"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ControllerConfig.{name}: must be an integer >= 1, got {value!r}")
+        if not isinstance(self.pursuit_prior, bool):
+            raise ValueError(f"ControllerConfig.pursuit_prior: must be a bool, got {self.pursuit_prior!r}")
+        for name in ("fps", "position_scale", "speed_scale", "max_turn_rate", "pursuit_gain", "pursuit_radius"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+                raise ValueError(f"ControllerConfig.{name}: must be a finite number > 0, got {value!r}")
+        if not isinstance(self.min_heading_distance, (int, float)) or not self.min_heading_distance >= 0:
+            raise ValueError(f"ControllerConfig.min_heading_distance: must be >= 0, got {self.min_heading_distance!r}")
+
+    @property
+    def dynamic_input_dim(self):
+        """GRU input rows that change per frame (state, next waypoints, memory read)."""
+        return self.state_embed_dim + self.next_embed_dim + self.memory_out_dim
+
+    @property
+    def gru_input_dim(self):
+        return self.dynamic_input_dim + self.caption_embed_dim
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"ControllerConfig: unknown fields {unknown}")
+        return cls(**data)
+
+
+def tiny_config(**overrides):
+    """A small config for tests (same structure, a few thousand parameters)."""
+    fields = dict(caption_dim=16, hidden_dim=24, caption_embed_dim=8, state_embed_dim=8, next_embed_dim=12,
+                  memory_dim=8, memory_out_dim=8, head_hidden_dim=16, max_frames=64, max_waypoints=16)
+    fields.update(overrides)
+    return ControllerConfig(**fields)
+
+
+def _uniform(bound):
+    return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound, bound)
+
+
+class GRUCell(nn.Module):
+    """torch.nn.GRUCell's math; kernels are [in, 3H] with column blocks (r, z, n) (torch's weight_ih.T)."""
+
+    input_dim: int
+    hidden_dim: int
+
+    def setup(self):
+        init = _uniform(1.0 / math.sqrt(self.hidden_dim))  # torch's default
+        self.input_kernel = self.param("input_kernel", init, (self.input_dim, 3 * self.hidden_dim))
+        self.hidden_kernel = self.param("hidden_kernel", init, (self.hidden_dim, 3 * self.hidden_dim))
+        self.input_bias = self.param("input_bias", init, (3 * self.hidden_dim,))
+        self.hidden_bias = self.param("hidden_bias", init, (3 * self.hidden_dim,))
+
+    def input_gates(self, x, rows):
+        """x [..., len(rows)] times the kernel rows `rows` (a slice): a partial x W_ih, no bias."""
+        return x @ self.input_kernel[rows]
+
+    def __call__(self, gates_x, h):
+        """gates_x [B, 3H] = x W_ih (without b_ih); h [B, H] -> h' [B, H]."""
+        gates_x = gates_x + self.input_bias
+        gates_h = h @ self.hidden_kernel + self.hidden_bias
+        x_r, x_z, x_n = jnp.split(gates_x, 3, axis=-1)
+        h_r, h_z, h_n = jnp.split(gates_h, 3, axis=-1)
+        reset = jax.nn.sigmoid(x_r + h_r)
+        update = jax.nn.sigmoid(x_z + h_z)
+        candidate = jnp.tanh(x_n + reset * h_n)
+        return (1.0 - update) * candidate + update * h
+
+
+class WaypointMemory(nn.Module):
+    """One-head attention from the GRU state over the not-yet-visited waypoints."""
+
+    memory_dim: int
+    out_dim: int
+
+    def setup(self):
+        self.embed = nn.Dense(self.memory_dim)
+        self.query = nn.Dense(self.memory_dim)
+        self.key = nn.Dense(self.memory_dim)
+        self.value = nn.Dense(self.memory_dim)
+        self.out = nn.Dense(self.out_dim)
+
+    def __call__(self, h, relative_BKF, open_BK):
+        embedded = jnp.tanh(self.embed(relative_BKF))
+        keys, values = self.key(embedded), self.value(embedded)
+        query = self.query(h)
+        scores = jnp.einsum("bd,bkd->bk", query, keys) / math.sqrt(self.memory_dim)
+        scores = jnp.where(open_BK, scores, -1e9)
+        weights = jax.nn.softmax(scores, axis=-1) * open_BK  # all closed: weights and read are zero
+        read = jnp.einsum("bk,bkd->bd", weights, values)
+        return self.out(read)
+
+
+class Controller(nn.Module):
+    cfg: ControllerConfig
+
+    def setup(self):
+        cfg = self.cfg
+        self.caption_proj = nn.Dense(cfg.caption_embed_dim)
+        self.state_proj = nn.Dense(cfg.state_embed_dim)
+        self.next_proj = nn.Dense(cfg.next_embed_dim)
+        self.memory = WaypointMemory(cfg.memory_dim, cfg.memory_out_dim)
+        self.gru = GRUCell(cfg.gru_input_dim, cfg.hidden_dim)
+        self.head_hidden = nn.Dense(cfg.head_hidden_dim)
+        self.head_out = nn.Dense(NUM_OUTPUTS, kernel_init=nn.initializers.normal(1e-3))
+
+    def __call__(self, caption_BC, waypoints_BK3, mask_BK):
+        """Used by init only: one step from the origin at frame 0."""
+        batch = caption_BC.shape[0]
+        h = jnp.zeros((batch, self.cfg.hidden_dim))
+        zeros = jnp.zeros((batch,))
+        return self.step(self.caption_gates(caption_BC), h, jnp.zeros((batch, 2)), zeros, 0, waypoints_BK3, mask_BK)
+
+    def caption_gates(self, caption_BC):
+        """The caption's share of the GRU input gates [B, 3H]: constant over the clip."""
+        rows = slice(self.cfg.dynamic_input_dim, self.cfg.gru_input_dim)
+        return self.gru.input_gates(self.caption_proj(caption_BC), rows)
+
+    def step(self, caption_gates_B3H, h_BH, position_B2, head_B, frame, waypoints_BK3, mask_BK):
+        """One frame: (caption gates, GRU state, P[t], head[t], t, sorted waypoints, mask) -> h', speed, turn, delta.
+
+        Waypoints must be sorted by frame with the valid rows first (`sort_waypoints`).
+        """
+        cfg = self.cfg
+        frame = jnp.asarray(frame, jnp.float32)
+        state = jnp.concatenate([
+            position_B2 / cfg.position_scale,
+            jnp.broadcast_to(frame / cfg.max_frames, head_B.shape)[:, None],
+            jnp.cos(head_B)[:, None], jnp.sin(head_B)[:, None],
+        ], axis=-1)
+        relative_BKF = relative_features(cfg, waypoints_BK3, position_B2, head_B, frame)
+        open_BK = mask_BK & (waypoints_BK3[..., 0] > frame)
+        slots_BSF = next_slots(relative_BKF, open_BK, mask_BK, cfg.num_next)
+        read = self.memory(h_BH, relative_BKF, open_BK)
+        dynamic = jnp.concatenate([self.state_proj(state), self.next_proj(slots_BSF.reshape(h_BH.shape[0], -1)),
+                                   read], axis=-1)
+        gates = self.gru.input_gates(dynamic, slice(0, cfg.dynamic_input_dim)) + caption_gates_B3H
+        h_new = self.gru(gates, h_BH)
+        out = self.head_out(jnp.tanh(self.head_hidden(h_new)))
+        prior_speed, prior_turn = pursuit_prior(cfg, relative_BKF, open_BK)
+        speed = cfg.speed_scale * jax.nn.softplus(out[:, 0] + prior_speed)
+        turn = cfg.max_turn_rate * jnp.tanh(out[:, 1] + prior_turn)
+        delta = angles.wrap_angle(out[:, 2])
+        return h_new, speed, turn, delta
+
+
+def relative_features(cfg, waypoints_BK3, position_B2, head_B, frame):
+    """[B, K, 4]: (forward, left) offset in the travel frame / position_scale, dt (s), required speed / speed_scale."""
+    offset = waypoints_BK3[..., 1:3] - position_B2[:, None, :]
+    cos, sin = jnp.cos(head_B)[:, None], jnp.sin(head_B)[:, None]
+    forward = offset[..., 0] * cos + offset[..., 1] * sin
+    left = -offset[..., 0] * sin + offset[..., 1] * cos
+    dt_frames = waypoints_BK3[..., 0] - frame
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1) + 1e-12)
+    required = distance / jnp.maximum(dt_frames, 1.0) / cfg.speed_scale
+    return jnp.stack([forward / cfg.position_scale, left / cfg.position_scale, dt_frames / cfg.fps, required], -1)
+
+
+STAND_SPEED = 1e-3  # in units of speed_scale: the prior's speed with no waypoint left
+PURSUIT_MIN_COS = 0.1  # the prior slows to cos(bearing) of the required speed while turning, down to this
+
+
+def _inverse_softplus(y):
+    return y + jnp.log(-jnp.expm1(-y))  # log(exp(y) - 1), stable for large y
+
+
+def pursuit_prior(cfg, relative_BKF, open_BK):
+    """(prior_speed [B], prior_turn [B]) pre-activations: pure pursuit of a lookahead waypoint (module docstring)."""
+    if not cfg.pursuit_prior:
+        zero = jnp.zeros(open_BK.shape[:1])
+        return zero, zero
+    distance_BK = cfg.position_scale * jnp.sqrt(relative_BKF[..., 0] ** 2 + relative_BKF[..., 1] ** 2 + 1e-12)
+    due_frames = relative_BKF[..., 2] * cfg.fps  # integer frames: compared with a half-frame margin
+    far = open_BK & ((distance_BK >= cfg.pursuit_radius) | (due_frames > cfg.pursuit_skip_frames + 0.5))
+    # Rows are in frame order: the first open waypoint that is beyond the radius or not due within
+    # pursuit_skip_frames, else the last open one.
+    last_open = jnp.sum(jnp.cumsum(open_BK, axis=-1) < jnp.sum(open_BK, axis=-1, keepdims=True), axis=-1)
+    index = jnp.where(jnp.any(far, axis=-1), jnp.argmax(far, axis=-1), jnp.minimum(last_open, open_BK.shape[1] - 1))
+    target = jnp.take_along_axis(relative_BKF, index[:, None, None], axis=1)[:, 0]
+    distance = jnp.take_along_axis(distance_BK, index[:, None], axis=1)[:, 0]
+    valid = jnp.any(open_BK, axis=-1)
+    forward, left = target[:, 0], target[:, 1]
+    # atan2(0, 0) has a NaN gradient: no target gets a harmless direction.
+    bearing = jnp.arctan2(jnp.where(valid, left, 0.0), jnp.where(valid, forward, 1.0))
+    slow_down = jnp.maximum(jnp.cos(bearing), PURSUIT_MIN_COS)
+    required = jnp.where(valid, jnp.clip(target[:, 3] * slow_down, STAND_SPEED, 50.0), STAND_SPEED)
+    fade = jnp.minimum(1.0, distance / cfg.pursuit_radius)
+    return _inverse_softplus(required), jnp.where(valid, cfg.pursuit_gain * bearing * fade, 0.0)
+
+
+def next_slots(relative_BKF, open_BK, mask_BK, num_next):
+    """[B, S, 5]: the first `num_next` open waypoints (rows sorted by frame), plus a valid flag; zeros past the end."""
+    first = jnp.sum(mask_BK & ~open_BK, axis=-1)  # sorted, valid first: the open rows start here
+    count = jnp.sum(mask_BK, axis=-1)
+    index = first[:, None] + jnp.arange(num_next)[None, :]
+    valid = index < count[:, None]
+    index = jnp.minimum(index, relative_BKF.shape[1] - 1)
+    picked = jnp.take_along_axis(relative_BKF, index[..., None], axis=1)
+    slots = jnp.concatenate([picked, jnp.ones_like(picked[..., :1])], axis=-1)
+    return jnp.where(valid[..., None], slots, 0.0)
+
+
+def sort_waypoints(waypoints_BK3, mask_BK):
+    """Rows in frame order with the valid ones first; padded rows zeroed."""
+    key = jnp.where(mask_BK, waypoints_BK3[..., 0], jnp.inf)
+    order = jnp.argsort(key, axis=-1, stable=True)
+    waypoints = jnp.take_along_axis(waypoints_BK3, order[..., None], axis=1)
+    mask = jnp.take_along_axis(mask_BK, order, axis=1)
+    return jnp.where(mask[..., None], waypoints, 0.0), mask
+
+
+def initial_state(cfg, waypoints_BK3, mask_BK, start_B2=None, start_heading_B=None):
+    """P[0] [B, 2] and head[0] [B] from sorted waypoints (module docstring)."""
+    at_zero = mask_BK & (waypoints_BK3[..., 0] == 0)
+    has_zero = jnp.any(at_zero, axis=-1)
+    zero_target = jnp.take_along_axis(waypoints_BK3[..., 1:3], jnp.argmax(at_zero, axis=-1)[:, None, None], 1)[:, 0]
+    fallback = jnp.zeros_like(zero_target) if start_B2 is None else jnp.asarray(start_B2, jnp.float32)
+    start = jnp.where(has_zero[:, None], zero_target, fallback)
+    if start_heading_B is not None:
+        return start, jnp.asarray(start_heading_B, jnp.float32)
+    offset = waypoints_BK3[..., 1:3] - start[:, None, :]
+    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
+    usable = mask_BK & (waypoints_BK3[..., 0] > 0) & (distance >= cfg.min_heading_distance)
+    target = jnp.take_along_axis(offset, jnp.argmax(usable, axis=-1)[:, None, None], 1)[:, 0]
+    target = jnp.where(jnp.any(usable, axis=-1)[:, None], target, jnp.array([1.0, 0.0]))
+    return start, angles.path_angle(target[:, 0], target[:, 1])
+
+
+def init_params(key, cfg):
+    """A fresh parameter tree {'params': ...}."""
+    caption = jnp.zeros((1, cfg.caption_dim))
+    waypoints, mask = jnp.zeros((1, 1, 3)), jnp.zeros((1, 1), bool)
+    return Controller(cfg).init(key, caption, waypoints, mask)
+
+
+def param_shapes(cfg):
+    """jax.eval_shape of init_params: what converters and checkpoints are checked against."""
+    return jax.eval_shape(lambda key: init_params(key, cfg), jax.random.PRNGKey(0))
+
+
+def num_parameters(params):
+    return sum(int(np.prod(leaf.shape)) for leaf in jax.tree_util.tree_leaves(params))
+
+
+def make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK):
+    """(sorted waypoints, mask, caption gates, step) for stepping one frame at a time; rollout_padded scans it."""
+    model = Controller(cfg)
+    waypoints, mask = sort_waypoints(jnp.asarray(waypoints_BK3, jnp.float32), jnp.asarray(mask_BK, bool))
+    caption_gates = model.apply(params, jnp.asarray(caption_BC, jnp.float32), method=Controller.caption_gates)
+
+    def step(carry, frame, T):
+        """carry (h, P[t], head[t]) -> new carry, (P[t], head[t], delta[t], speed[t], turn[t]); held for t >= T."""
+        h, position, head = carry
+        h_new, speed, turn, delta = model.apply(params, caption_gates, h, position, head, frame, waypoints, mask,
+                                                method=Controller.step)
+        new_head = head + turn
+        new_position = position + speed[:, None] * angles.path_direction(new_head)
+        active = frame < T
+        new_carry = jax.tree_util.tree_map(lambda new, old: jnp.where(active, new, old),
+                                           (h_new, new_position, new_head), carry)
+        return new_carry, (position, head, delta, speed, turn)
+
+    return waypoints, mask, step
+
+
+def rollout_padded(params, cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps=None, start_B2=None,
+                   start_heading_B=None):
+    """The jittable rollout: [B, num_steps] outputs (frames >= T hold the state at T); no input checks.
+
+    Returns a dict: P [B, N, 2], head [B, N], delta [B, N], speed [B, N], turn [B, N] (N = num_steps).
+    """
+    num_steps = cfg.max_frames if num_steps is None else num_steps
+    waypoints, mask, step = make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK)
+    position, head = initial_state(cfg, waypoints, mask, start_B2, start_heading_B)
+    h = jnp.zeros((waypoints.shape[0], cfg.hidden_dim), jnp.float32)
+    _, outputs = jax.lax.scan(lambda carry, frame: step(carry, frame, T), (h, position, head),
+                              jnp.arange(num_steps))
+    position, head, delta, speed, turn = (jnp.moveaxis(x, 0, 1) for x in outputs)
+    return {"P": position, "head": head, "delta": delta, "speed": speed, "turn": turn}
+
+
+_rollout_jit = jax.jit(rollout_padded, static_argnames=("cfg", "num_steps"))
+
+
+def validate_inputs(cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps=None, start_B2=None,
+                    start_heading_B=None):
+    """Check concrete inputs; raise ValueError naming the field and the rule. Returns numpy arrays."""
+    num_steps = cfg.max_frames if num_steps is None else num_steps
+    if isinstance(num_steps, bool) or not isinstance(num_steps, (int, np.integer)) or not 1 <= num_steps <= cfg.max_frames:
+        raise ValueError(f"num_steps: must be an integer in [1, max_frames] = [1, {cfg.max_frames}], got {num_steps!r}")
+    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or not 1 <= T <= num_steps:
+        raise ValueError(f"T: must be an integer in [1, {num_steps}] (num_steps; max_frames = {cfg.max_frames}), got {T!r}")
+    caption = np.asarray(caption_BC, np.float32)
+    waypoints = np.asarray(waypoints_BK3, np.float32)
+    mask = np.asarray(mask_BK)
+    if caption.ndim != 2 or caption.shape[1] != cfg.caption_dim:
+        raise ValueError(f"caption_feat: expected shape [B, {cfg.caption_dim}], got {caption.shape}")
+    batch = caption.shape[0]
+    if waypoints.ndim != 3 or waypoints.shape[0] != batch or waypoints.shape[2] != 3:
+        raise ValueError(f"waypoints: expected shape [B={batch}, K, 3] rows (frame, x, z), got {waypoints.shape}")
+    if mask.shape != waypoints.shape[:2] or mask.dtype != bool:
+        raise ValueError(f"mask: expected a bool array of shape {waypoints.shape[:2]}, got {mask.dtype} {mask.shape}")
+    if waypoints.shape[1] > cfg.max_waypoints:
+        raise ValueError(f"waypoints: K = {waypoints.shape[1]} is above the padded maximum max_waypoints = {cfg.max_waypoints}")
+    if not np.all(np.isfinite(caption)):
+        raise ValueError("caption_feat: contains NaN or inf")
+    for b, k in zip(*np.nonzero(mask & ~np.all(np.isfinite(waypoints), axis=-1))):
+        raise ValueError(f"waypoints[{b}, {k}]: contains NaN or inf ({waypoints[b, k].tolist()})")
+    frames = waypoints[..., 0]
+    for b, k in zip(*np.nonzero(mask & (frames != np.round(frames)))):
+        raise ValueError(f"waypoints[{b}, {k}]: frame {frames[b, k]} is not an integer")
+    for b, k in zip(*np.nonzero(mask & ((frames < 0) | (frames > T - 1)))):
+        raise ValueError(f"waypoints[{b}, {k}]: frame {int(frames[b, k])} is outside [0, T-1] = [0, {T - 1}]")
+    for b in range(batch):
+        seen = {}
+        for k in np.nonzero(mask[b])[0]:
+            frame, target = int(frames[b, k]), tuple(waypoints[b, k, 1:].tolist())
+            if frame in seen and seen[frame] != target:
+                raise ValueError(f"waypoints[{b}]: frame {frame} appears twice with different targets "
+                                 f"{seen[frame]} and {target}")
+            seen[frame] = target
+    for name, value, shape in (("start", start_B2, (batch, 2)), ("start_heading", start_heading_B, (batch,))):
+        if value is None:
+            continue
+        value = np.asarray(value, np.float32)
+        if value.shape != shape or not np.all(np.isfinite(value)):
+            raise ValueError(f"{name}: expected finite values of shape {shape}, got {value.shape}")
+    if start_B2 is not None:
+        start = np.asarray(start_B2, np.float32)
+        at_zero = mask & (frames == 0)
+        for b, k in zip(*np.nonzero(at_zero)):
+            if not np.allclose(waypoints[b, k, 1:], start[b], atol=1e-6):
+                raise ValueError(f"start[{b}]: {start[b].tolist()} differs from the frame-0 waypoint "
+                                 f"{waypoints[b, k, 1:].tolist()}; give one or the other")
+    return caption, waypoints, mask
+
+
+def rollout(params, cfg, caption_feat, waypoints, mask, T, num_steps=None, start=None, start_heading=None):
+    """(P [B, T, 2], head [B, T], delta [B, T]) for a batch of captions [B, 512] and waypoints [B, K, 3] + mask [B, K].
+
+    Validates on concrete inputs, then runs one jitted scan of num_steps (default cfg.max_frames) steps; calls
+    that differ only in T (<= num_steps), the waypoints or their count reuse the compiled scan.
+    """
+    caption, waypoints, mask = validate_inputs(cfg, caption_feat, waypoints, mask, T, num_steps, start, start_heading)
+    out = _rollout_jit(params, cfg, caption, waypoints, mask, jnp.int32(T), num_steps,
+                       None if start is None else jnp.asarray(start, jnp.float32),
+                       None if start_heading is None else jnp.asarray(start_heading, jnp.float32))
+    return out["P"][:, :T], out["head"][:, :T], out["delta"][:, :T]

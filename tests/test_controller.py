@@ -1,0 +1,181 @@
+"""The controller: GRU cell against torch, scan against a Python loop, padding, initial state, input checks."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch
+
+from t2mjax import controller as ctrl
+
+CFG = ctrl.tiny_config()
+
+
+def _inputs(cfg, batch=3, K=6, T=40, seed=0):
+    rng = np.random.default_rng(seed)
+    caption = rng.normal(size=(batch, cfg.caption_dim)).astype(np.float32)
+    waypoints = np.zeros((batch, K, 3), np.float32)
+    mask = np.zeros((batch, K), bool)
+    for b in range(batch):
+        count = [K, 3, 1][b % 3]
+        frames = np.concatenate([[0], np.sort(rng.choice(np.arange(1, T), count - 1, replace=False))])
+        waypoints[b, :count, 0] = frames
+        waypoints[b, :count, 1:] = rng.normal(size=(count, 2)) * 2.0
+        mask[b, :count] = True
+    return caption, waypoints, mask
+
+
+@pytest.fixture(scope="module")
+def params():
+    return ctrl.init_params(jax.random.PRNGKey(1), CFG)
+
+
+def test_default_config_is_about_two_million_parameters():
+    shapes = ctrl.param_shapes(ctrl.ControllerConfig())
+    assert 1.8e6 <= ctrl.num_parameters(shapes) <= 2.2e6
+
+
+def test_config_validation_and_round_trip():
+    cfg = ctrl.ControllerConfig(hidden_dim=64)
+    assert ctrl.ControllerConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="hidden_dim"):
+        ctrl.ControllerConfig(hidden_dim=0)
+    with pytest.raises(ValueError, match="speed_scale"):
+        ctrl.ControllerConfig(speed_scale=float("nan"))
+    with pytest.raises(ValueError, match="unknown fields"):
+        ctrl.ControllerConfig.from_dict({"hidden": 3})
+
+
+def test_gru_cell_matches_torch():
+    torch.manual_seed(0)
+    reference = torch.nn.GRUCell(7, 5)
+    x, h = torch.randn(4, 7), torch.randn(4, 5)
+    expected = reference(x, h).detach().numpy()
+    state = {k: v.detach().numpy() for k, v in reference.state_dict().items()}
+    gru_params = {"params": {"input_kernel": state["weight_ih"].T, "hidden_kernel": state["weight_hh"].T,
+                             "input_bias": state["bias_ih"], "hidden_bias": state["bias_hh"]}}
+    cell = ctrl.GRUCell(7, 5)
+    gates = cell.apply(gru_params, jnp.asarray(x.numpy()), slice(0, 7), method=ctrl.GRUCell.input_gates)
+    got = cell.apply(gru_params, gates, jnp.asarray(h.numpy()))
+    np.testing.assert_allclose(np.asarray(got), expected, atol=1e-6, rtol=1e-6)
+
+
+def test_scan_equals_python_loop_over_the_step_function(params):
+    caption, waypoints, mask = _inputs(CFG)
+    T = 40
+    out = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, T, num_steps=T)
+    waypoints_sorted, mask_sorted, step = ctrl.make_step_fn(params, CFG, caption, waypoints, mask)
+    position, head = ctrl.initial_state(CFG, waypoints_sorted, mask_sorted)
+    carry = (jnp.zeros((3, CFG.hidden_dim)), position, head)
+    looped = []
+    for frame in range(T):
+        carry, emitted = step(carry, frame, T)
+        looped.append(emitted)
+    for index, name in enumerate(("P", "head", "delta", "speed", "turn")):
+        expected = np.stack([np.asarray(e[index]) for e in looped], axis=1)
+        np.testing.assert_allclose(np.asarray(out[name]), expected, atol=1e-5, rtol=1e-5, err_msg=name)
+
+
+def test_jit_equals_no_jit(params):
+    caption, waypoints, mask = _inputs(CFG, T=6)
+    jitted = ctrl.rollout(params, CFG, caption, waypoints, mask, 6, num_steps=6)
+    with jax.disable_jit():
+        eager = ctrl.rollout(params, CFG, caption, waypoints, mask, 6, num_steps=6)
+    for a, b in zip(jitted, eager):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
+
+
+def test_shorter_T_and_fewer_waypoints_reuse_the_compiled_scan(params):
+    caption, waypoints, mask = _inputs(CFG, T=30)
+    P_full, head_full, delta_full = ctrl.rollout(params, CFG, caption, waypoints, mask, 30)
+    before = ctrl._rollout_jit._cache_size()
+    P, head, delta = ctrl.rollout(params, CFG, caption, waypoints, mask, 64)
+    fewer = mask.copy()
+    fewer[0, 3:] = False
+    ctrl.rollout(params, CFG, caption, waypoints, fewer, 50)
+    assert ctrl._rollout_jit._cache_size() == before
+    assert P_full.shape == (3, 30, 2) and P.shape == (3, 64, 2)
+    # Frames before T do not depend on T: the first 30 frames agree.
+    np.testing.assert_allclose(np.asarray(P[:, :30]), np.asarray(P_full), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(head[:, :30]), np.asarray(head_full), atol=1e-6)
+
+
+def test_frames_at_and_after_T_hold_the_state(params):
+    caption, waypoints, mask = _inputs(CFG, T=20)
+    out = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, 20, num_steps=40)
+    held = np.asarray(out["P"][:, 20:])
+    np.testing.assert_array_equal(held, np.broadcast_to(held[:, :1], held.shape))
+
+
+def test_padding_and_row_order_do_not_change_the_result(params):
+    caption, waypoints, mask = _inputs(CFG, K=6, T=30)
+    P, head, delta = ctrl.rollout(params, CFG, caption, waypoints, mask, 30)
+    order = np.random.default_rng(3).permutation(6)
+    padded_w = np.concatenate([waypoints[:, order], np.full((3, 4, 3), 7.0, np.float32)], axis=1)
+    padded_m = np.concatenate([mask[:, order], np.zeros((3, 4), bool)], axis=1)
+    P2, head2, delta2 = ctrl.rollout(params, CFG, caption, padded_w, padded_m, 30)
+    np.testing.assert_allclose(np.asarray(P2), np.asarray(P), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(delta2), np.asarray(delta), atol=1e-5)
+
+
+def test_initial_state(params):
+    caption = np.zeros((3, CFG.caption_dim), np.float32)
+    waypoints = np.array([[[0, 1.0, 2.0], [10, 1.0, 5.0]],  # starts at the frame-0 waypoint, faces +Z
+                          [[10, -3.0, 0.0], [0, 0.0, 0.0]],  # no frame 0 -> origin, faces -X
+                          [[5, 0.0, 0.0], [0, 0.0, 0.0]]], np.float32)  # no usable target -> heading 0
+    mask = np.array([[True, True], [True, False], [False, False]])
+    P, head, _ = ctrl.rollout(params, CFG, caption, waypoints, mask, 20)
+    np.testing.assert_allclose(np.asarray(P[:, 0]), [[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(head[:, 0]), [np.pi / 2, np.pi, 0.0], atol=1e-6)
+    start = np.array([[1.0, 2.0], [4.0, 4.0], [-1.0, 0.5]], np.float32)
+    P, head, _ = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, start=start, start_heading=np.ones(3))
+    np.testing.assert_allclose(np.asarray(P[:, 0]), start, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(head[:, 0]), np.ones(3), atol=1e-6)
+
+
+def test_gradients_are_finite_also_without_waypoints(params):
+    caption, waypoints, mask = _inputs(CFG, T=16)
+    mask[1] = False
+
+    def loss(p, w):
+        out = ctrl.rollout_padded(p, CFG, caption, w, mask, 16, num_steps=16)
+        return jnp.sum(out["P"] ** 2) + jnp.sum(out["delta"] ** 2)
+
+    grads = jax.grad(loss, argnums=(0, 1))(params, jnp.asarray(waypoints))
+    leaves = jax.tree_util.tree_leaves(grads)
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in leaves)
+    assert any(np.any(np.asarray(g) != 0) for g in jax.tree_util.tree_leaves(grads[0]))
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda w, m: w.__setitem__((0, 1, 0), 40.0), r"frame 40 is outside \[0, T-1\] = \[0, 39\]"),
+    (lambda w, m: w.__setitem__((0, 1, 0), -1.0), r"frame -1 is outside"),
+    (lambda w, m: w.__setitem__((0, 1, 1), np.nan), "NaN or inf"),
+    (lambda w, m: w.__setitem__((0, 1, 2), np.inf), "NaN or inf"),
+    (lambda w, m: w.__setitem__((0, 1, 0), 2.5), "not an integer"),
+    (lambda w, m: w.__setitem__((0, 1), w[0, 2] + np.array([0, 1, 0])), "appears twice with different targets"),
+])
+def test_bad_waypoints_raise(params, change, message):
+    caption, waypoints, mask = _inputs(CFG, T=40)
+    change(waypoints, mask)
+    with pytest.raises(ValueError, match=message):
+        ctrl.rollout(params, CFG, caption, waypoints, mask, 40)
+
+
+def test_bad_shapes_and_lengths_raise(params):
+    caption, waypoints, mask = _inputs(CFG, K=6, T=40)
+    with pytest.raises(ValueError, match="above the padded maximum max_waypoints = 16"):
+        big = np.zeros((3, 17, 3), np.float32)
+        ctrl.rollout(params, CFG, caption, big, np.zeros((3, 17), bool), 40)
+    with pytest.raises(ValueError, match=r"T: must be an integer in \[1, 64\]"):
+        ctrl.rollout(params, CFG, caption, waypoints, mask, 65)
+    with pytest.raises(ValueError, match="caption_feat"):
+        ctrl.rollout(params, CFG, caption[:, :3], waypoints, mask, 40)
+    with pytest.raises(ValueError, match="mask"):
+        ctrl.rollout(params, CFG, caption, waypoints, mask.astype(np.float32), 40)
+    with pytest.raises(ValueError, match="differs from the frame-0 waypoint"):
+        ctrl.rollout(params, CFG, caption, waypoints, mask, 40, start=np.full((3, 2), 9.0, np.float32))
+    nan_caption = caption.copy()
+    nan_caption[0, 0] = np.nan
+    with pytest.raises(ValueError, match="caption_feat: contains NaN"):
+        ctrl.rollout(params, CFG, nan_caption, waypoints, mask, 40)
