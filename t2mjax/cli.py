@@ -25,7 +25,8 @@ PUBLISHED_FILES = (
 )
 DEFAULT_FRAMES = 200
 BUNDLE_ENV = "T2MJAX_BUNDLE"
-TRAINABLE = ("controller", "gpt", "vq")
+# Components with a trainer under train/; each trainer owns its own options (python -m train.NAME --help).
+TRAINABLE = ("controller",)
 JOB_KEYS = {"caption", "waypoints", "frames", "seed", "name"}
 
 
@@ -189,7 +190,8 @@ def _library_function(module_name, function_name, command):
 
 def run_convert(args):
     build = _library_function("convert.build_bundle", "build_bundle", "convert")
-    build(assets=args.assets, clip=args.clip, out=args.out, force=args.force)
+    build(assets=args.assets, clip=args.clip, out=args.out, force=args.force,
+          verify_md5=not getattr(args, "no_md5_check", False))  # setup's arguments have no --no-md5-check
     return 0
 
 
@@ -266,9 +268,8 @@ def run_render(args):
 
 
 def run_train(args):
-    train = _library_function(f"train.{args.component}", "train", "train")
-    train(data=args.data, out=args.out, steps=args.steps, seed=args.seed, bundle_dir=args.bundle, force=args.force)
-    return 0
+    trainer = _library_function(f"train.{args.component}", "main", "train")
+    return trainer(args.trainer_args)
 
 
 def run_demo(args):
@@ -297,6 +298,7 @@ def build_parser():
                          help="OpenAI CLIP ViT-B-32.pt, or a transformers openai/clip-vit-base-patch32 folder")
     convert.add_argument("--out", required=True, help="bundle directory to create")
     convert.add_argument("--force", action="store_true", help="replace an existing bundle")
+    convert.add_argument("--no-md5-check", action="store_true", help="accept .pth files that are not the published ones")
     convert.set_defaults(run=run_convert, command_parser=convert)
 
     setup = commands.add_parser("setup", help="download the published files (and convert them)",
@@ -346,21 +348,20 @@ def build_parser():
     render.set_defaults(run=run_render, command_parser=render)
 
     train = commands.add_parser("train", help="train a component with optax",
-                                description="Train the controller, the body GPT or the VQ-VAE.")
+                                description="Train a component; the options after COMPONENT go to its trainer "
+                                            "(see python -m train.controller --help).")
     train.add_argument("component", choices=TRAINABLE)
-    train.add_argument("--data", type=_existing_dir, help="training clips (default: the trainer's)")
-    train.add_argument("--out", required=True, help="output directory for checkpoints")
-    train.add_argument("--steps", type=positive_int, default=None, help="optimiser steps (default: the trainer's)")
-    train.add_argument("--seed", type=seed_int, default=0, help="PRNG seed (default 0)")
-    train.add_argument("--bundle", type=_existing_dir, help="bundle to start from (stats, frozen components)")
-    train.add_argument("--force", action="store_true", help="replace an existing output directory")
+    train.add_argument("trainer_args", nargs=argparse.REMAINDER, help="the trainer's own options")
     train.set_defaults(run=run_train, command_parser=train)
 
     demo = commands.add_parser("demo", help="interactive viewer (viser)",
                                description="Serve an interactive demo: type a caption, drag waypoints.")
-    _add_bundle(demo)
+    # Unlike the other commands, a bundle is optional: without one the demo runs on the synthetic bundle.
+    demo.add_argument("--bundle", type=_existing_dir, default=os.environ.get(BUNDLE_ENV),
+                      help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV}, else the synthetic "
+                           f"bundle of random weights)")
     demo.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    demo.add_argument("--port", type=port_int, default=8080, help="port (default 8080)")
+    demo.add_argument("--port", type=port_int, default=8081, help="port (default 8081, the published demo's)")
     demo.set_defaults(run=run_demo, command_parser=demo)
     return parser
 

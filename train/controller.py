@@ -34,6 +34,7 @@ from tqdm import tqdm
 
 from t2mjax import checkpoint
 from t2mjax import controller as ctrl
+from t2mjax.cli import positive_float, positive_int  # the CLI's own argument rules
 from train import data, losses, paths, waypoints
 
 LOSS_TERMS = ("path", "waypoint", "smooth", "arrive", "travel", "still")
@@ -300,8 +301,8 @@ def train(out_dir, ccfg, tcfg, minutes=None, steps=None, clips_dir=None, progres
 def _parse(argv):
     parser = argparse.ArgumentParser(prog="python -m train.controller", description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", required=True, help="run directory (resumed when it holds checkpoints)")
-    parser.add_argument("--minutes", type=float, default=None, help="wall-time budget of the training loop")
-    parser.add_argument("--steps", type=int, default=None, help="step budget (the lr schedule follows it)")
+    parser.add_argument("--minutes", type=positive_float, default=None, help="wall-time budget of the training loop")
+    parser.add_argument("--steps", type=positive_int, default=None, help="step budget (the lr schedule follows it)")
     parser.add_argument("--clips", default=None, help="a clip directory (train/data.py) mixed into the batches")
     parser.add_argument("--tiny", action="store_true", help="the tiny test controller (smoke runs)")
     parser.add_argument("--no-progress", action="store_true")
