@@ -15,3 +15,15 @@ def examples_dir():
     if not EXAMPLES.is_dir():
         raise FileNotFoundError(f"shared example clips not found at {EXAMPLES}; set T2MJAX_SHARED")
     return EXAMPLES
+
+
+@pytest.fixture(scope="session")
+def tiny_bundle(tmp_path_factory):
+    """The tiny synthetic bundle (random weights), converted by `t2mjax convert`, built once per pytest run.
+
+    {"assets", "clip", "bundle", "convert_output"}: tests.synthetic_assets.session_bundle, whose memo also serves
+    the modules that call it directly, so a run builds one bundle in all.
+    """
+    from tests.synthetic_assets import session_bundle  # torch and transformers: only for the tests that need it
+
+    return session_bundle(tmp_path_factory)
