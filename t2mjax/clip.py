@@ -189,6 +189,17 @@ def _encode_text_bucket(params, cfg, token_ids_bn):
     return CLIPTextTransformer(cfg).apply({"params": params}, token_ids_bn).astype(jnp.float32)
 
 
+CONTEXT_BUCKETS = (16, 32)  # shorter token lengths encode_text compiles for, below context_length
+
+
+def context_bucket(cfg, last_position):
+    """The shortest token length (a CONTEXT_BUCKETS entry, else context_length) holding `last_position`."""
+    for bucket in CONTEXT_BUCKETS:
+        if last_position < bucket < cfg.context_length:
+            return bucket
+    return cfg.context_length
+
+
 def batch_bucket(batch_size):
     """The padded batch size `encode_text` compiles for: the next power of two, so few shapes are ever compiled."""
     return 1 << max(0, int(batch_size) - 1).bit_length()
@@ -229,5 +240,9 @@ def encode_text(params, cfg, token_ids):
         padded_bn = jnp.pad(token_ids.astype(jnp.int32), ((0, padding), (0, 0)))
     else:
         _check_id_range(cfg, values_bn)
-        padded_bn = np.pad(values_bn.astype(np.int32), ((0, padding), (0, 0)))
+        # The attention is causal and the feature is read at <|endoftext|> (the largest id): the positions
+        # after every row's EOT cannot change any feature, so cut them to a short bucket (77 -> 16 tokens
+        # for a usual caption: about a fifth of the work).
+        length = context_bucket(cfg, int(np.max(np.argmax(values_bn, axis=-1))))
+        padded_bn = np.pad(values_bn[:, :length].astype(np.int32), ((0, padding), (0, 0)))
     return _encode_text_bucket(params, cfg, padded_bn)[:batch]

@@ -195,10 +195,13 @@ def first_pass(spec, params, stats, feats_BC, waypoints_BK3, mask_BK, T_B, key):
     options = spec.options(spec.first_tokens, spec.first_tokens)
     sampled = gpt.sample(params["gpt"], spec.gpt, feats_BC, jax.random.fold_in(key, 0), options)
     batch = feats_BC.shape[0]
-    ids_BN = jnp.full((batch, spec.max_tokens), spec.gpt.pad_id, jnp.int32).at[:, :spec.first_tokens].set(sampled.ids)
     lengths_B = jnp.full((batch,), spec.first_tokens, jnp.int32)
-    return _finish(spec, params, stats, ids_BN, lengths_B, P_BT2, head_BT, delta_BT, T_B,
-                   jnp.zeros((batch,), jnp.float32))
+    # Decode and recompose the sampled tokens alone: the rest of the buffer is padding in this pass, and
+    # decoding it was two thirds of the pass's VQ work. The returned ids keep the whole buffer for extend.
+    out = _finish(spec, params, stats, sampled.ids, lengths_B, P_BT2, head_BT, delta_BT, T_B,
+                  jnp.zeros((batch,), jnp.float32))
+    out["ids"] = jnp.full((batch, spec.max_tokens), spec.gpt.pad_id, jnp.int32).at[:, :spec.first_tokens].set(sampled.ids)
+    return out
 
 
 def continue_pass(spec, params, stats, feats_BC, context_BK, start_tau_B, start_B2, start_heading_B, waypoints_BK3,
