@@ -24,17 +24,16 @@ import hashlib
 import json
 import os
 import re
-import shutil
 import sys
-import tempfile
 import warnings
 import zipfile
 
 import numpy as np
 
+from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import load_state_dict, md5sum
-from t2mjax.checkpoint import restore_tree, save_and_verify
+from t2mjax.checkpoint import restore_tree
 from t2mjax.clip import CLIPTextConfig, param_shapes
 
 # OpenAI publishes sha256s (in the download URL that clip.load checks), not md5s.
@@ -264,33 +263,15 @@ def state_dict_to_params(state, what="CLIP checkpoint", heads=None):
 
 def convert(checkpoint, out_dir, force=False, heads=None):
     """Convert `checkpoint` into `out_dir` (params/ + config.json); returns (params, cfg) as restored."""
-    out_dir = os.path.abspath(out_dir)
-    if os.path.exists(out_dir) and not force:
-        raise FileExistsError(f"{out_dir}: already exists (pass --force to overwrite)")
+    out_dir = refuse_existing(out_dir, force)
     source = resolve_checkpoint(checkpoint)
     if heads is None:
         heads = heads_from_model_directory(checkpoint)
     state = load_clip_state_dict(source)
     params, cfg, layout = state_dict_to_params(state, what=source, heads=heads)
-    parent = os.path.dirname(out_dir)
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".staging-clip-", dir=parent)
-    try:
-        params_dir = os.path.join(staging, "params")
-        restored = save_and_verify(params_dir, params, param_shapes(cfg), what=f"{source} -> clip params")
-        manifest = {
-            "config": cfg.to_dict(),
-            "source": os.path.basename(source),
-            "layout": layout,
-            "md5": md5sum(source),
-        }
-        with open(os.path.join(staging, "config.json"), "w") as handle:
-            json.dump(manifest, handle, indent=2)
-        if os.path.exists(out_dir):
-            shutil.rmtree(out_dir)
-        os.replace(staging, out_dir)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    manifest = {"config": cfg.to_dict(), "source": os.path.basename(source), "layout": layout, "md5": md5sum(source)}
+    restored = write_component(out_dir, "params", params, param_shapes(cfg), "config.json", manifest, force=force,
+                               what=f"{source} -> clip params")
     return restored, cfg
 
 

@@ -15,12 +15,11 @@ import argparse
 import dataclasses
 import json
 import os
-import shutil
 import sys
-import tempfile
 
 import numpy as np
 
+from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
 from t2mjax import checkpoint
@@ -81,9 +80,7 @@ def infer_config(state, **fields):
 
 def convert(in_path, out_dir, force=False, wrapper_key=None, **fields):
     """Convert, save to out_dir (staged, renamed at the end), reload and compare. Returns (cfg, params)."""
-    out_dir = os.path.abspath(out_dir)
-    if os.path.exists(out_dir) and not force:
-        raise FileExistsError(f"{out_dir}: already exists (pass --force to overwrite)")
+    out_dir = refuse_existing(out_dir, force)
     normalised = in_path.replace(os.sep, "/")
     expected_md5 = KNOWN_MD5[PUBLISHED_NAME] if normalised.endswith(PUBLISHED_NAME) else None
     state = load_state_dict(in_path, wrapper_key=wrapper_key, expected_md5=expected_md5)
@@ -92,20 +89,10 @@ def convert(in_path, out_dir, force=False, wrapper_key=None, **fields):
     # Shapes that disagree with each other (e.g. a GRU input width that is not the sum of the projections).
     checkpoint.check_tree_matches(params, ctrl.param_shapes(cfg), in_path)
 
-    parent = os.path.dirname(out_dir)
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".staging-controller-", dir=parent)
-    try:
-        checkpoint.save_and_verify(os.path.join(staging, "controller"), params, ctrl.param_shapes(cfg), what=in_path)
-        manifest = {"config": cfg.to_dict(), "source": os.path.basename(in_path), "source_md5": md5sum(in_path),
-                    "num_parameters": ctrl.num_parameters(params)}
-        with open(os.path.join(staging, "controller.json"), "w") as handle:
-            json.dump(manifest, handle, indent=2)
-        if os.path.exists(out_dir):
-            shutil.rmtree(out_dir)
-        os.replace(staging, out_dir)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    manifest = {"config": cfg.to_dict(), "source": os.path.basename(in_path), "source_md5": md5sum(in_path),
+                "num_parameters": ctrl.num_parameters(params)}
+    write_component(out_dir, "controller", params, ctrl.param_shapes(cfg), "controller.json", manifest, force=force,
+                    what=in_path)
     return cfg, params
 
 

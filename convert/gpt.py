@@ -23,6 +23,7 @@ import sys
 
 import numpy as np
 
+from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
 from t2mjax import checkpoint, gpt
@@ -148,6 +149,7 @@ def heads_from(heads, config_path):
 
 def convert_file(in_path, out_dir, heads=None, config_path=None, force=False):
     """Convert, save OUT_DIR/params and OUT_DIR/config.json, verify the round trip; returns (cfg, report)."""
+    out_dir = refuse_existing(out_dir, force)
     md5 = None
     for name, known in KNOWN_MD5.items():
         if os.path.abspath(in_path).endswith(os.sep + name) or os.path.basename(in_path) == name:
@@ -155,15 +157,10 @@ def convert_file(in_path, out_dir, heads=None, config_path=None, force=False):
     state = load_state_dict(in_path, wrapper_key="trans", expected_md5=md5)
     n_head, head_source = heads_from(heads, config_path)
     params, cfg, report = convert_state_dict(state, n_head, what=in_path)
-    out_dir = os.path.abspath(out_dir)
-    config_file = os.path.join(out_dir, "config.json")
-    if os.path.exists(config_file) and not force:
-        raise FileExistsError(f"{config_file}: already exists (pass --force to overwrite)")
-    checkpoint.save_and_verify(os.path.join(out_dir, "params"), params, gpt.param_shapes(cfg), force=force, what=in_path)
     report.update(source=os.path.basename(in_path), md5=md5 or md5sum(in_path), md5_verified=md5 is not None,
                   n_head_from=head_source)
-    with open(config_file, "w") as handle:
-        json.dump({"config": cfg.to_dict(), "conversion": report}, handle, indent=2)
+    write_component(out_dir, "params", params, gpt.param_shapes(cfg), "config.json",
+                    {"config": cfg.to_dict(), "conversion": report}, force=force, what=in_path)
     return cfg, report
 
 

@@ -16,14 +16,13 @@ name is converted as is, its md5 recorded, and reported as the published file wh
 import argparse
 import json
 import os
-import shutil
 import sys
-import tempfile
 
 import jax
 import numpy as np
 
 from convert import torch_io
+from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from t2mjax import checkpoint, vq
 
@@ -104,9 +103,7 @@ def convert_file(path, out_dir, force=False, required_md5=None, check_published=
     Nothing is written unless the conversion validates; the directory is assembled beside `out_dir` and
     renamed into place, so an existing `out_dir` is either kept (no --force) or replaced whole.
     """
-    out_dir = os.path.abspath(out_dir)
-    if os.path.exists(out_dir) and not force:
-        raise FileExistsError(f"{out_dir}: already exists (pass --force to overwrite)")
+    out_dir = refuse_existing(out_dir, force)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: checkpoint file not found")
     md5, is_published = check_md5(path, required_md5, check_published)
@@ -117,20 +114,8 @@ def convert_file(path, out_dir, force=False, required_md5=None, check_published=
         "config": cfg.to_dict(),
         "source": {"file": os.path.basename(path), "md5": md5, "published": is_published},
     }
-    parent = os.path.dirname(out_dir)
-    os.makedirs(parent, exist_ok=True)
-    staging = tempfile.mkdtemp(prefix=".vq-staging-", dir=parent)
-    try:
-        checkpoint.save_and_verify(
-            os.path.join(staging, vq.TREE_NAME), variables, vq.abstract_variables(cfg), what=f"{path} -> orbax"
-        )
-        with open(os.path.join(staging, vq.CONFIG_NAME), "w") as handle:
-            json.dump(meta, handle, indent=2)
-        if os.path.exists(out_dir):
-            shutil.rmtree(out_dir)
-        os.replace(staging, out_dir)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    write_component(out_dir, vq.TREE_NAME, variables, vq.abstract_variables(cfg), vq.CONFIG_NAME, meta, force=force,
+                    what=f"{path} -> orbax")
     return variables, cfg, meta
 
 
