@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from t2mjax.config import DictConfig
+
 _PRECISIONS = {
     "default": jax.lax.Precision.DEFAULT,
     "high": jax.lax.Precision.HIGH,
@@ -29,7 +31,7 @@ _PRECISIONS = {
 
 
 @dataclasses.dataclass(frozen=True)
-class CLIPTextConfig:
+class CLIPTextConfig(DictConfig):
     """The text tower's sizes; the defaults are OpenAI's ViT-B/32 (38 M text parameters)."""
 
     vocab_size: int = 49408
@@ -61,16 +63,6 @@ class CLIPTextConfig:
     def precision(self):
         return _PRECISIONS[self.matmul_precision]
 
-    def to_dict(self):
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values):
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"CLIPTextConfig: unknown fields {unknown}")
-        return cls(**values)
 
 
 VIT_B32 = CLIPTextConfig()

@@ -58,6 +58,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from t2mjax import angles
+from t2mjax.config import DictConfig
 
 STATE_FEATURES = 5  # x, z, t, cos head, sin head
 WAYPOINT_FEATURES = 4  # forward, left, dt, required speed
@@ -66,7 +67,7 @@ NUM_OUTPUTS = 3  # speed, turn, delta
 
 
 @dataclasses.dataclass(frozen=True)
-class ControllerConfig:
+class ControllerConfig(DictConfig):
     caption_dim: int = 512
     hidden_dim: int = 512
     caption_embed_dim: int = 256
@@ -113,16 +114,6 @@ class ControllerConfig:
     def gru_input_dim(self):
         return self.dynamic_input_dim + self.caption_embed_dim
 
-    def to_dict(self):
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data):
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"ControllerConfig: unknown fields {unknown}")
-        return cls(**data)
 
 
 def tiny_config(**overrides):

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from t2mjax import checkpoint, kv_cache, sampling
+from t2mjax.config import DictConfig
 
 FRAMES_PER_TOKEN = 4  # the VQ-VAE's temporal downsampling (stride 2, down_t 2)
 LAYER_NORM_EPS = 1e-5  # torch's default; Flax's is 1e-6
@@ -33,7 +34,7 @@ INIT_STD = 0.02  # the original's _init_weights
 
 
 @dataclasses.dataclass(frozen=True)
-class GPTConfig:
+class GPTConfig(DictConfig):
     """Sizes of a Text2Motion_Transformer. `num_layers` counts the blocks of ONE half (base or head)."""
 
     num_vq: int = 512
@@ -79,16 +80,6 @@ class GPTConfig:
         """Tokens that fit after the condition in one block."""
         return self.block_size - 1
 
-    def to_dict(self):
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values):
-        known = {field.name for field in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"GPTConfig: unknown fields {unknown}; known are {sorted(known)}")
-        return cls(**values)
 
 
 # The published body GPT ("4 layers / 512 d / 8 heads / block 51 / num_vq 512", 4 blocks per half).

@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from t2mjax import vq_quantizer
+from t2mjax.config import DictConfig
 from t2mjax.vq_quantizer import QUANTIZERS
 
 ACTIVATIONS = {
@@ -41,7 +42,7 @@ CONFIG_NAME = "config.json"
 
 
 @dataclasses.dataclass(frozen=True)
-class VQConfig:
+class VQConfig(DictConfig):
     """Sizes of one VQ-VAE. Defaults are the released T2M-GPT tokenizer's (README command, spec table 1.1)."""
 
     input_width: int = 263
@@ -80,17 +81,6 @@ class VQConfig:
     def dilations(self):
         """Per residual block, in forward order: growth**d reversed, i.e. 9, 3, 1 for the released model."""
         return tuple(self.dilation_growth_rate**d for d in range(self.depth))[::-1]
-
-    def to_dict(self):
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, values):
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ValueError(f"VQConfig: unknown fields {unknown} (known: {sorted(known)})")
-        return cls(**values)
 
     @classmethod
     def from_state_dict(cls, state, **unstored):
