@@ -13,9 +13,7 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
-import time
 
 import jax
 import numpy as np
@@ -23,6 +21,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from bench.timing import measure  # noqa: E402
 from convert.controller import params_from_state_dict  # noqa: E402
 from t2mjax import controller as ctrl  # noqa: E402
 from tests.reference.controller import ReferenceController  # noqa: E402
@@ -42,13 +41,9 @@ def sparse_inputs(cfg, batch, seed=0):
 
 
 def median_ms(fn, runs):
-    fn()  # warm-up (compiles on the JAX side)
-    times = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(times), times
+    """(median, all runs) in ms after one warm-up call (it compiles on the JAX side)."""
+    summary = measure(fn, runs=runs, warmup=1)
+    return summary["median_ms"], summary["all_ms"]
 
 
 def main(argv=None):

@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 
@@ -23,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
+from bench.timing import measure  # noqa: E402
 from t2mjax import gpt  # noqa: E402
 from t2mjax.sampling import SamplerOptions  # noqa: E402
 
@@ -30,12 +30,9 @@ TOKENS = 50
 
 
 def median_seconds(function, runs):
-    times = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        function()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), times
+    """(median, all runs) in seconds; the callers have already warmed the function up."""
+    summary = measure(function, runs=runs, warmup=0)
+    return summary["median_ms"] / 1e3, [ms / 1e3 for ms in summary["all_ms"]]
 
 
 def bench_reference(cfg, runs, seed):

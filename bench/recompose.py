@@ -22,6 +22,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.timing import measure  # noqa: E402
 from t2mjax import motion, warp  # noqa: E402
 from tests.reference.recompose_np import recompose_reference  # noqa: E402
 
@@ -40,12 +41,8 @@ def controls(batch, frames, seed=0):
 
 
 def median_ms(fn, repeats):
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - start)
-    return 1000.0 * float(np.median(times))
+    """Median ms over `repeats` calls; the caller has already compiled and warmed `fn` up."""
+    return measure(lambda: jax.block_until_ready(fn()), runs=repeats, warmup=0)["median_ms"]
 
 
 def main():

@@ -13,7 +13,6 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
 import time
 
@@ -24,20 +23,10 @@ import torch
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from bench.timing import measure  # noqa: E402
 from convert.vq import convert_state_dict  # noqa: E402
 from t2mjax import vq  # noqa: E402
 from tests.reference.vq import ReferenceVQVAE  # noqa: E402
-
-
-def _time(call, runs, warmup, budget_s):
-    for _ in range(warmup):
-        call()
-    times, start = [], time.perf_counter()
-    while len(times) < runs and (not times or time.perf_counter() - start < budget_s):
-        t0 = time.perf_counter()
-        call()
-        times.append(time.perf_counter() - t0)
-    return {"median_ms": 1e3 * statistics.median(times), "min_ms": 1e3 * min(times), "runs": len(times)}
 
 
 def main(argv=None):
@@ -79,14 +68,14 @@ def main(argv=None):
             "batch": batch,
             "jax_first_call_s": compile_s,
             "max_abs_diff": float(np.abs(jax_out - torch_out).max()),
-            "jax": _time(lambda: decode(variables, cfg, ids_jax).block_until_ready(), args.runs, args.warmup, args.budget_s),
-            "jax_padded": _time(
+            "jax": measure(lambda: decode(variables, cfg, ids_jax).block_until_ready(), args.runs, args.warmup, args.budget_s),
+            "jax_padded": measure(
                 lambda: decode_padded(variables, cfg, padded_ids, lengths).block_until_ready(),
                 args.runs, args.warmup, args.budget_s,
             ),
         }
         with torch.no_grad():
-            row["torch"] = _time(lambda: ref.decode(ids_torch), args.runs, args.warmup, args.budget_s)
+            row["torch"] = measure(lambda: ref.decode(ids_torch), args.runs, args.warmup, args.budget_s)
         row["speedup_jax_vs_torch"] = row["torch"]["median_ms"] / row["jax"]["median_ms"]
         results.append(row)
         print(f"batch {batch}: jax {row['jax']['median_ms']:.1f} ms, padded {row['jax_padded']['median_ms']:.1f} ms, "
