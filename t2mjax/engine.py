@@ -95,7 +95,9 @@ class Engine:
         params = {name: loaded.params[name] for name in ("gpt", "vq", "controller")}
         params["vq"] = vq_model.inference_variables(params["vq"])
         self.params = jax.device_put(params, self._replicated)
-        self.clip_params = loaded.params["clip"]
+        # On the device once: restored leaves are host arrays, and passing them to each jitted call copied
+        # the tower's 250 MB every time (two thirds of a batch-1 encode).
+        self.clip_params = jax.device_put(loaded.params["clip"], self._replicated)
         self.stats = jax.device_put({k: jnp.asarray(v, jnp.float32 if k != "ActiveDims" else jnp.int32)
                                      for k, v in self.stats_np.items() if k != "ActiveDims"}, self._replicated)
         self._feature_cache = {}
