@@ -330,7 +330,7 @@ def step(params, cfg, token_B, cache, position, cond_BC=None):
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "options"))
-def _sample(params, cfg, options, cond_BC, context_BP, key):
+def _sample(params, cfg, options, cond_BC, context_BP, key, limits_B):
     batch = cond_BC.shape[0]
     logits_BSV, cache = prefill(params, cfg, cond_BC, context_BP, init_cache(cfg, batch))
 
@@ -344,7 +344,7 @@ def _sample(params, cfg, options, cond_BC, context_BP, key):
 
     output, _ = sampling.sample_loop(
         step_fn, refill_fn, logits_BSV[:, -1], cache, key, options,
-        context_BP=context_BP, max_context=cfg.max_context, end_id=cfg.end_id, pad_id=cfg.pad_id,
+        context_BP=context_BP, max_context=cfg.max_context, end_id=cfg.end_id, pad_id=cfg.pad_id, limits_B=limits_B,
     )
     return output
 
@@ -361,26 +361,43 @@ def _check_options(cfg, options):
         raise ValueError(f"options.top_k: {options.top_k} exceeds the {cfg.num_vq + 1} output classes")
 
 
-def sample(params, cfg, cond_BC, key, options=sampling.SamplerOptions()):
+def _check_limits(options, cond_BC, limits_B):
+    if limits_B is None:
+        return None
+    limits_B = jnp.asarray(limits_B)
+    if limits_B.shape != (cond_BC.shape[0],) or not jnp.issubdtype(limits_B.dtype, jnp.integer):
+        raise ValueError(f"limits_B: expected integers of shape [B] = [{cond_BC.shape[0]}], got {limits_B.dtype} "
+                         f"{tuple(limits_B.shape)}")
+    if _is_concrete(limits_B) and limits_B.size:
+        low, high = int(np.min(limits_B)), int(np.max(limits_B))
+        if low < 0 or high > options.max_tokens:
+            raise ValueError(f"limits_B: each must be in [0, options.max_tokens] = [0, {options.max_tokens}], "
+                             f"got range [{low}, {high}]")
+    return limits_B.astype(jnp.int32)
+
+
+def sample(params, cfg, cond_BC, key, options=sampling.SamplerOptions(), limits_B=None):
     """Sample token ids for each caption feature: SampleOutput(ids [B, max_tokens] PAD-padded, lengths [B]).
 
     One jitted while_loop; past one block the sliding window of `options.window` tokens continues it, so
     any `options.max_tokens` is one call. END ends a row in every window unless `options.min_tokens`
-    still forbids it: pass min_tokens = max_tokens for a motion of exactly that length.
+    still forbids it: pass min_tokens = max_tokens for a motion of exactly that length. limits_B [B]
+    (optional, may be traced) stops row b after limits_B[b] tokens: the loop runs only as long as the
+    longest row needs, and the buffer size (max_tokens, the compiled shape) stays the same.
     """
     cond_BC = jnp.asarray(cond_BC, jnp.float32)
     check_condition(cfg, cond_BC)
     _check_options(cfg, options)
     context_BP = jnp.zeros((cond_BC.shape[0], 0), jnp.int32)
-    return _sample(params, cfg, options, cond_BC, context_BP, key)
+    return _sample(params, cfg, options, cond_BC, context_BP, key, _check_limits(options, cond_BC, limits_B))
 
 
-def continue_sample(params, cfg, cond_BC, prefix_BP, keep, key, options=sampling.SamplerOptions()):
+def continue_sample(params, cfg, cond_BC, prefix_BP, keep, key, options=sampling.SamplerOptions(), limits_B=None):
     """Cap-and-reinfer: continue the tokens `prefix_BP` under a (new) caption feature `cond_BC`.
 
     Only the last `keep` prefix tokens are context (decoded at positions 1..keep after the new
     condition). Returns the continuation alone, SampleOutput(ids [B, max_tokens], lengths [B]); the caller
-    appends it to whatever part of the prefix it keeps.
+    appends it to whatever part of the prefix it keeps. limits_B as in `sample`.
     """
     cond_BC = jnp.asarray(cond_BC, jnp.float32)
     prefix_BP = jnp.asarray(prefix_BP)
@@ -393,7 +410,7 @@ def continue_sample(params, cfg, cond_BC, prefix_BP, keep, key, options=sampling
             f"[0, {min(prefix_BP.shape[1], cfg.max_context)}]"
         )
     context_BP = prefix_BP[:, prefix_BP.shape[1] - keep:].astype(jnp.int32)
-    return _sample(params, cfg, options, cond_BC, context_BP, key)
+    return _sample(params, cfg, options, cond_BC, context_BP, key, _check_limits(options, cond_BC, limits_B))
 
 
 def load(directory):

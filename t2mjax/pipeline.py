@@ -8,13 +8,17 @@ so jax.jit caches one executable per spec and input shapes: calls that differ on
 waypoint count or T inside a bucket reuse it. Params and stats are arguments, never closures.
 
 The body-length rule (SYSTEM.md, pipeline step 3), applied per row:
-1. `first_pass`: the body GPT samples exactly `first_tokens` tokens (min_tokens = max_tokens), enough to
-   cover the frame bucket, continuing past one block with the sampler's sliding window.
+1. `first_pass`: the body GPT samples exactly ceil(T_b / 4) tokens for row b (END forbidden, the sampler's
+   traced per-row limit), enough to cover the row's own T, continuing past one block with the sampler's sliding
+   window. The limit is traced, so every T in a frame bucket shares one compilation, and the loop runs only as
+   many steps as the batch's longest row needs (a T of 200 in the 256-frame bucket samples 50 tokens, not 64,
+   and so never needs the sliding window's re-prefill).
 2. After decoding and recomposing, a row "needs more" when its valid length is below its T, i.e. the body's
    own travel (plus the A-warp's time term) ran out before the controller's path did.
 3. `extend` (cap-and-reinfer, gpt.continue_sample on the last `keep` tokens of the row) appends
-   `follow_tokens` (= first_tokens) tokens to each row that needs more, then decodes and recomposes again; the
-   engine calls it at most FOLLOW_UP_ROUNDS (2) times, so the maximum body is 3x the frame bucket. All rounds
+   ceil(T_b / 4) more tokens (at most `follow_tokens` = first_tokens) to each row that needs more, then decodes
+   and recomposes again; the engine calls it at most FOLLOW_UP_ROUNDS (2) times, so the maximum body is 3 x
+   ceil(T_b / 4) tokens. All rounds
    use one token buffer of max_tokens, so they share one compilation. A row that is covered is never changed
    by a later round, so a row's result does not depend on the other rows of its batch.
 Randomness: round r samples with fold_in(key, r); row b's draws depend on (key, b) only, not on the batch
@@ -104,6 +108,12 @@ def sampler_window(gpt_cfg):
 
 # ------------------------------------------------------------------------------------------ pieces
 
+def tokens_for(spec, T_B):
+    """Body tokens that cover T_B frames: ceil(T_B / frames_per_token), per row [B] (T_B may be traced)."""
+    per_token = spec.vq.frames_per_token
+    return ((jnp.asarray(T_B, jnp.int32) + per_token - 1) // per_token).astype(jnp.int32)
+
+
 def hold_after(x_BT_, length_B):
     """Frames >= length (per row) replaced by frame length - 1: [B, T, ...]."""
     frames = x_BT_.shape[1]
@@ -138,10 +148,12 @@ def controller_paths(spec, controller_params, feats_BC, waypoints_BK3, mask_BK, 
 
     start_B2 / start_heading_B (both or neither): each row's P[0] and head[0] (a continuation's restart).
     """
+    stop = jnp.max(T_B)  # unbatched: the bucket's frames past the longest row are never stepped
+
     def one(feat_C, waypoints_K3, mask_K, T, *start):
         start_12, heading_1 = (start[0][None], start[1][None]) if start else (None, None)
         out = ctrl.rollout_padded(controller_params, spec.controller, feat_C[None], waypoints_K3[None], mask_K[None],
-                                  T, num_steps=spec.frames, start_B2=start_12, start_heading_B=heading_1)
+                                  T, num_steps=spec.frames, start_B2=start_12, start_heading_B=heading_1, stop=stop)
         return out["P"][0], out["head"][0], out["delta"][0]
 
     starts = () if start_B2 is None else (start_B2, start_heading_B)
@@ -193,12 +205,12 @@ def first_pass(spec, params, stats, feats_BC, waypoints_BK3, mask_BK, T_B, key):
     """Controller rollout -> body GPT (first_tokens, sliding window) -> VQ decode -> recompose."""
     P_BT2, head_BT, delta_BT = controller_paths(spec, params["controller"], feats_BC, waypoints_BK3, mask_BK, T_B)
     options = spec.options(spec.first_tokens, spec.first_tokens)
-    sampled = gpt.sample(params["gpt"], spec.gpt, feats_BC, jax.random.fold_in(key, 0), options)
+    sampled = gpt.sample(params["gpt"], spec.gpt, feats_BC, jax.random.fold_in(key, 0), options,
+                         limits_B=tokens_for(spec, T_B))
     batch = feats_BC.shape[0]
-    lengths_B = jnp.full((batch,), spec.first_tokens, jnp.int32)
     # Decode and recompose the sampled tokens alone: the rest of the buffer is padding in this pass, and
     # decoding it was two thirds of the pass's VQ work. The returned ids keep the whole buffer for extend.
-    out = _finish(spec, params, stats, sampled.ids, lengths_B, P_BT2, head_BT, delta_BT, T_B,
+    out = _finish(spec, params, stats, sampled.ids, sampled.lengths, P_BT2, head_BT, delta_BT, T_B,
                   jnp.zeros((batch,), jnp.float32))
     out["ids"] = jnp.full((batch, spec.max_tokens), spec.gpt.pad_id, jnp.int32).at[:, :spec.first_tokens].set(sampled.ids)
     return out
@@ -226,12 +238,13 @@ def extend(spec, params, stats, feats_BC, ids_BN, lengths_B, grow_B, P_BT2, head
     """One cap-and-reinfer round: rows with grow_B get follow_tokens more tokens; then decode and recompose."""
     prefix_BW = jnp.take_along_axis(ids_BN, lengths_B[:, None] - spec.keep + jnp.arange(spec.keep)[None, :], axis=1)
     options = spec.options(spec.follow_tokens, spec.follow_tokens)
+    limits_B = jnp.where(grow_B, jnp.minimum(tokens_for(spec, T_B), spec.follow_tokens), 0)
     more = gpt.continue_sample(params["gpt"], spec.gpt, feats_BC, prefix_BW, spec.keep,
-                               jax.random.fold_in(key, round_index), options)
+                               jax.random.fold_in(key, round_index), options, limits_B=limits_B)
     appended_BN = jax.vmap(lambda row, new, start: jax.lax.dynamic_update_slice(row, new, (start,)))(
         ids_BN, more.ids, lengths_B)
     ids_BN = jnp.where(grow_B[:, None], appended_BN, ids_BN)
-    lengths_B = lengths_B + jnp.where(grow_B, spec.follow_tokens, 0).astype(lengths_B.dtype)
+    lengths_B = lengths_B + jnp.where(grow_B, more.lengths, 0).astype(lengths_B.dtype)
     return _finish(spec, params, stats, ids_BN, lengths_B, P_BT2, head_BT, delta_BT, T_B, start_tau_B)
 
 

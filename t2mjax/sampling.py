@@ -7,8 +7,10 @@ The loop sees the model through two functions:
 - step_fn(token_B, cache, position) -> (logits_BV, cache): decode one token at absolute `position`;
 - refill_fn(context_BW, cache) -> (logits_BV, cache): rebuild the cache from the condition plus these
   W tokens at positions 1..W (the sliding window), returning the logits after the last one.
-All rows advance in lockstep (one shared position); a row that produced END keeps being decoded, but its
-outputs are PAD and it no longer counts. The loop stops when every row ended or M tokens exist.
+All rows advance in lockstep (one shared position); a row that produced END, or reached its own token limit
+(`limits_B`, traced, at most M), keeps being decoded, but its outputs are PAD and it no longer counts. The loop
+stops when every row is done or M tokens exist, so a batch whose rows need fewer than M tokens costs only the
+longest row's steps, with no recompilation.
 
 What END means: END ends its row, in the first block and in every later window alike, unless
 `min_tokens` still forbids it (END's logit is masked to -inf while fewer than min_tokens tokens exist).
@@ -85,8 +87,13 @@ def choose_tokens(logits_BV, key, options, num_tokens, end_id):
     return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
 
 
-def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id):
+def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id,
+                limits_B=None):
     """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
+
+    limits_B [B] (int, may be traced; default M for every row): row b stops after limits_B[b] tokens, as if it
+    had ended there (its length is limits_B[b] unless END came first). A limit does not change which tokens a
+    row draws before it.
 
     logits_BV are the logits for the first new token (after the prefill of the condition and the P
     context tokens, which sit at positions 1..P). `max_context` is how many tokens fit after the
@@ -105,14 +112,17 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     history_BH = jnp.concatenate(
         [context_BP.astype(jnp.int32), jnp.full((batch, max_tokens), pad_id, jnp.int32)], axis=1
     )
+    if limits_B is None:
+        limits_B = jnp.full((batch,), max_tokens, jnp.int32)
+    limits_B = jnp.clip(jnp.asarray(limits_B, jnp.int32), 0, max_tokens)
     initial = dict(
         num_tokens=jnp.int32(0),
         context_len=jnp.int32(num_context),
         logits=logits_BV.astype(jnp.float32),
         cache=cache,
         history=history_BH,
-        done=jnp.zeros((batch,), bool),
-        lengths=jnp.full((batch,), max_tokens, jnp.int32),
+        done=limits_B <= 0,
+        lengths=limits_B,
     )
 
     def keep_going(state):
@@ -127,6 +137,7 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
         history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
         lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
         num_tokens = num_tokens + 1
+        done_B = done_B | (num_tokens >= limits_B)
 
         def skip(cache):
             return state["logits"], cache

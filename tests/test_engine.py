@@ -126,9 +126,11 @@ def test_a_standing_body_gets_every_follow_up_round(tiny_bundle):
     result = engine.generate(["a person walks"], [waypoints], 200, jax.random.PRNGKey(0))[0]
     spec = engine.spec(256)
     assert result.follow_up_rounds == pipeline.FOLLOW_UP_ROUNDS
-    assert len(result.tokens) == spec.max_tokens == spec.first_tokens * (1 + pipeline.FOLLOW_UP_ROUNDS)
-    # The body's "travel" is EPS_TIME per frame over 4 * max_tokens frames: only the path's first frames fit.
-    body_end = warp.EPS_TIME * (4 * spec.max_tokens - 1)
+    # Each round adds ceil(T / 4) = 50 tokens (the row's own need), inside the bucket's buffer of 3 x 64.
+    body_tokens = 50 * (1 + pipeline.FOLLOW_UP_ROUNDS)
+    assert len(result.tokens) == body_tokens <= spec.max_tokens
+    # The body's "travel" is EPS_TIME per frame over its 4 * 150 frames: only the path's first frames fit.
+    body_end = warp.EPS_TIME * (4 * body_tokens - 1)
     steps = np.linalg.norm(np.diff(result.path.astype(np.float64), axis=0), axis=1)
     s_ctrl = np.concatenate([[0.0], np.cumsum(steps)]) + warp.EPS_TIME * np.arange(200)
     assert result.valid_len == int(np.sum(s_ctrl <= body_end + 1e-6)) < 200

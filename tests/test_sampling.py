@@ -80,6 +80,43 @@ def test_min_tokens_forbids_end_until_the_length():
     np.testing.assert_array_equal(output.ids, [[3, 3, 3, 3] + [PAD] * 4] * 2)
 
 
+def test_row_limits_stop_rows_early_without_changing_their_tokens():
+    # Row 1 proposes END at position 3; limits cut rows 0 and 2 at 2 and 5 tokens. The loop runs 5 steps,
+    # not max_tokens, and every row's tokens before its stop are those of the unlimited run.
+    end_at = jnp.array([99, 3, 99])
+
+    def step_fn(token_B, cache, position):
+        return one_hot_logits(jnp.where(position == end_at, END, position % CODES)), cache + 1
+
+    first = one_hot_logits(jnp.zeros(3, jnp.int32))
+    options = SamplerOptions(max_tokens=12, greedy=True)
+    free, _ = run_fake(step_fn, first, options, batch=3)
+    run = jax.jit(functools.partial(sample_loop, step_fn, lambda c, cache: (jnp.zeros((3, CODES + 1)), cache),
+                                    options=options, max_context=100, end_id=END, pad_id=PAD))
+    limited, calls = run(first, 0, jax.random.key(0), context_BP=jnp.zeros((3, 0), jnp.int32),
+                         limits_B=jnp.array([2, 9, 5]))
+    np.testing.assert_array_equal(limited.lengths, [2, 3, 5])
+    assert int(limited.steps) == 5 and int(calls) == 4
+    for row, length in enumerate([2, 3, 5]):
+        np.testing.assert_array_equal(limited.ids[row, :length], free.ids[row, :length])
+        assert np.all(np.asarray(limited.ids[row, length:]) == PAD)
+
+
+def test_gpt_sample_limits_match_the_unlimited_prefix(smooth):
+    _, params = smooth
+    cond = conditions(CFG, 3, seed=4)
+    options = SamplerOptions(max_tokens=CFG.max_context, min_tokens=CFG.max_context, window=5)
+    full = gpt.sample(params, CFG, cond, jax.random.key(2), options)
+    cut = gpt.sample(params, CFG, cond, jax.random.key(2), options, limits_B=np.array([1, 4, 7]))
+    np.testing.assert_array_equal(cut.lengths, [1, 4, 7])
+    for row, length in enumerate([1, 4, 7]):
+        np.testing.assert_array_equal(cut.ids[row, :length], full.ids[row, :length])
+    with pytest.raises(ValueError, match=r"limits_B: each must be in \[0, options.max_tokens\]"):
+        gpt.sample(params, CFG, cond, jax.random.key(2), options, limits_B=np.array([1, 4, CFG.max_context + 1]))
+    with pytest.raises(ValueError, match=r"limits_B: expected integers of shape \[B\] = \[3\]"):
+        gpt.sample(params, CFG, cond, jax.random.key(2), options, limits_B=np.array([1, 4]))
+
+
 def test_sliding_window_refill_schedule_and_context():
     # Step fake: the next code is (token + 1) % 7. Refill fake: it must get the last W tokens, and it
     # continues the count from the first of them, so a wrong context breaks the sequence.
