@@ -354,17 +354,30 @@ def make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK):
 
 
 def rollout_padded(params, cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps=None, start_B2=None,
-                   start_heading_B=None):
+                   start_heading_B=None, stop=None):
     """The jittable rollout: [B, num_steps] outputs (frames >= T hold the state at T); no input checks.
 
     Returns a dict: P [B, N, 2], head [B, N], delta [B, N], speed [B, N], turn [B, N] (N = num_steps).
+    stop (optional, traced, >= T): frames from `stop` on are not computed at all (P and head hold the state,
+    delta, speed and turn are 0), so a rollout padded to a frame bucket costs only the steps it needs; a
+    frame-dependent lax.cond, not a select, so it stays a branch under vmap (stop must not be batched).
     """
     num_steps = cfg.max_frames if num_steps is None else num_steps
     waypoints, mask, step = make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK)
     position, head = initial_state(cfg, waypoints, mask, start_B2, start_heading_B)
     h = jnp.zeros((waypoints.shape[0], cfg.hidden_dim), jnp.float32)
-    _, outputs = jax.lax.scan(lambda carry, frame: step(carry, frame, T), (h, position, head),
-                              jnp.arange(num_steps))
+
+    def scan_step(carry, frame):
+        if stop is None:
+            return step(carry, frame, T)
+
+        def held(carry):
+            zeros = jnp.zeros_like(carry[2])
+            return carry, (carry[1], carry[2], zeros, zeros, zeros)
+
+        return jax.lax.cond(frame < stop, lambda c: step(c, frame, T), held, carry)
+
+    _, outputs = jax.lax.scan(scan_step, (h, position, head), jnp.arange(num_steps))
     position, head, delta, speed, turn = (jnp.moveaxis(x, 0, 1) for x in outputs)
     return {"P": position, "head": head, "delta": delta, "speed": speed, "turn": turn}
 

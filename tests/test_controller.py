@@ -107,6 +107,21 @@ def test_frames_at_and_after_T_hold_the_state(params):
     np.testing.assert_array_equal(held, np.broadcast_to(held[:, :1], held.shape))
 
 
+def test_stop_skips_the_frames_after_it_and_changes_nothing_before(params):
+    caption, waypoints, mask = _inputs(CFG, T=20)
+    full = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, 20, num_steps=40)
+    stopped = jax.jit(lambda p, c, w, m: ctrl.rollout_padded(p, CFG, c, w, m, 20, num_steps=40, stop=jnp.int32(24)))(
+        params, caption, waypoints, mask)
+    for name in ("P", "head", "delta", "speed", "turn"):
+        np.testing.assert_allclose(np.asarray(stopped[name][:, :24]), np.asarray(full[name][:, :24]), atol=1e-6,
+                                   err_msg=name)
+    for name in ("P", "head"):  # held past T either way
+        np.testing.assert_allclose(np.asarray(stopped[name][:, 24:]), np.asarray(full[name][:, 24:]), atol=1e-6)
+    for name in ("delta", "speed", "turn"):  # not computed past stop
+        assert np.all(np.asarray(stopped[name][:, 24:]) == 0.0)
+        assert np.any(np.asarray(full[name][:, 24:]) != 0.0)
+
+
 def test_padding_and_row_order_do_not_change_the_result(params):
     caption, waypoints, mask = _inputs(CFG, K=6, T=30)
     P, head, delta = ctrl.rollout(params, CFG, caption, waypoints, mask, 30)
