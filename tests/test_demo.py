@@ -299,6 +299,8 @@ def test_autoplay_advances_the_frame(app):
             time.sleep(0.05)
     finally:
         app.autoplay.value = False
+    # The player thread may be inside one advance (slider set, skeleton not yet redrawn): let it finish.
+    time.sleep(3.0 / app.engine.fps)
     assert app.frame_slider.value != 0
     _check_skeleton(app, int(app.frame_slider.value))
 
