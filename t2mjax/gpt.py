@@ -7,7 +7,8 @@ chunk being decoded, D width (embed_dim), C clip feature width, H heads, E head 
 Ids 0..num_vq-1 are VQ codes, num_vq is END and num_vq + 1 is PAD; the head predicts codes and END only.
 The model is `trans_base` (condition + token embeddings, fixed interleaved sinusoid, num_layers blocks)
 followed by `trans_head` (another num_layers blocks, ln_f, a bias-free head). Submodules carry the torch
-attribute names, so convert/gpt.py is a plain mapping table. The learned `pos_embedding` of the original
+attribute names, so convert/gpt.py is a plain mapping table, except that each block's query, key and value
+are one fused `qkv` projection (see CausalCrossConditionalSelfAttention). The learned `pos_embedding` of the original
 is never used in its forward and has no counterpart here.
 
 Sampling (plain multinomial by default, sliding-window continuation, cap-and-reinfer) is `sample` and
@@ -121,7 +122,12 @@ def _layer_norm(name):
 
 
 class CausalCrossConditionalSelfAttention(nn.Module):
-    """Plain causal self-attention (the "cross condition" is just position 0); separate q, k, v, proj."""
+    """Plain causal self-attention (the "cross condition" is just position 0).
+
+    The original's separate query, key and value Linears are one `qkv` projection here (columns q, k, v;
+    convert/gpt.py concatenates them): at batch 1 a decode step is a chain of matrix-vector products, and
+    XLA:CPU streams one 512 x 1536 kernel faster than three 512 x 512 ones (about 0.7 ms of a 6 ms step).
+    """
 
     cfg: GPTConfig
 
@@ -130,11 +136,11 @@ class CausalCrossConditionalSelfAttention(nn.Module):
         cfg = self.cfg
         batch, queries, _ = x_BQD.shape
 
-        def split_heads(name):
-            y_BQD = _dense(cfg.embed_dim, name)(x_BQD)
+        def split_heads(y_BQD):
             return y_BQD.reshape(batch, queries, cfg.n_head, cfg.head_dim).transpose(0, 2, 1, 3)
 
-        query_BHQE, key_BHQE, value_BHQE = split_heads("query"), split_heads("key"), split_heads("value")
+        qkv_BQ3D = _dense(3 * cfg.embed_dim, "qkv")(x_BQD)
+        query_BHQE, key_BHQE, value_BHQE = (split_heads(y) for y in jnp.split(qkv_BQ3D, 3, axis=-1))
         if cache is None:
             keys_BHSE, values_BHSE = key_BHQE, value_BHQE
             mask_QS = jnp.tril(jnp.ones((queries, queries), bool))

@@ -30,9 +30,12 @@ def test_seed_layout_has_144_keys_and_converts():
     assert cfg == gpt.SEED_CONFIG
     assert report["ignored_all_zero"] == []
     leaves = jax.tree_util.tree_leaves(params)
-    # Everything but the masks, the sinusoid and the unused learned position table is a parameter.
+    # Everything but the masks, the sinusoid and the unused learned position table is a parameter; each
+    # block's 6 query / key / value tensors become the 2 of its fused qkv.
     skipped = 8 + 2  # 8 masks, the sinusoid, the learned table
-    assert sum(1 for key in state if not key.endswith("attn.mask")) - 2 == len(leaves) == 144 - skipped
+    fused_away = 8 * (6 - 2)
+    assert sum(1 for key in state if not key.endswith("attn.mask")) - 2 - fused_away == len(leaves)
+    assert len(leaves) == 144 - skipped - fused_away
     assert sum(leaf.size for leaf in leaves) == 26_060_800 - 2 * 51 * 512  # spec's count less the two tables
 
 
@@ -47,9 +50,12 @@ def test_released_layout_has_314_keys_and_nine_layers_per_half():
 
 def test_mapping_transposes_linears_and_keeps_embeddings(tiny_state):
     params, _, _ = convert_gpt.convert_state_dict(tiny_state, n_head=4)
-    np.testing.assert_array_equal(
-        params["trans_head"]["blocks_1"]["attn"]["query"]["kernel"], tiny_state["trans_head.blocks.1.attn.query.weight"].T
-    )
+    qkv = params["trans_head"]["blocks_1"]["attn"]["qkv"]
+    width = qkv["kernel"].shape[0]
+    for index, name in enumerate(("query", "key", "value")):  # fused column blocks, in q, k, v order
+        columns = slice(index * width, (index + 1) * width)
+        np.testing.assert_array_equal(qkv["kernel"][:, columns], tiny_state[f"trans_head.blocks.1.attn.{name}.weight"].T)
+        np.testing.assert_array_equal(qkv["bias"][columns], tiny_state[f"trans_head.blocks.1.attn.{name}.bias"])
     np.testing.assert_array_equal(params["trans_base"]["blocks_0"]["mlp"]["2"]["bias"], tiny_state["trans_base.blocks.0.mlp.2.bias"])
     np.testing.assert_array_equal(params["trans_base"]["tok_emb"]["embedding"], tiny_state["trans_base.tok_emb.weight"])
     np.testing.assert_array_equal(params["trans_head"]["ln_f"]["scale"], tiny_state["trans_head.ln_f.weight"])
