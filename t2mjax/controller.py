@@ -199,15 +199,25 @@ class Controller(nn.Module):
         batch = caption_BC.shape[0]
         h = jnp.zeros((batch, self.cfg.hidden_dim))
         zeros = jnp.zeros((batch,))
-        return self.step(self.caption_gates(caption_BC), h, jnp.zeros((batch, 2)), zeros, 0, waypoints_BK3, mask_BK)
+        return self.step(self.caption_gates(caption_BC), self.dynamic_kernel(), h, jnp.zeros((batch, 2)), zeros, 0,
+                         waypoints_BK3, mask_BK)
 
     def caption_gates(self, caption_BC):
         """The caption's share of the GRU input gates [B, 3H]: constant over the clip."""
         rows = slice(self.cfg.dynamic_input_dim, self.cfg.gru_input_dim)
         return self.gru.input_gates(self.caption_proj(caption_BC), rows)
 
-    def step(self, caption_gates_B3H, h_BH, position_B2, head_B, frame, waypoints_BK3, mask_BK):
-        """One frame: (caption gates, GRU state, P[t], head[t], t, sorted waypoints, mask) -> h', speed, turn, delta.
+    def dynamic_kernel(self):
+        """The GRU input kernel's rows for the per-frame inputs [dynamic_input_dim, 3H].
+
+        Sliced once before the scan and passed to `step`: sliced inside it, XLA:CPU copied the 2 MB slice on
+        every frame (the slice sits in a lax.cond branch, out of reach of loop-invariant code motion).
+        """
+        return self.gru.input_kernel[: self.cfg.dynamic_input_dim]
+
+    def step(self, caption_gates_B3H, dynamic_kernel, h_BH, position_B2, head_B, frame, waypoints_BK3, mask_BK):
+        """One frame: (caption gates, dynamic_kernel(), GRU state, P[t], head[t], t, sorted waypoints, mask)
+        -> h', speed, turn, delta.
 
         Waypoints must be sorted by frame with the valid rows first (`sort_waypoints`).
         """
@@ -224,7 +234,7 @@ class Controller(nn.Module):
         read = self.memory(h_BH, relative_BKF, open_BK)
         dynamic = jnp.concatenate([self.state_proj(state), self.next_proj(slots_BSF.reshape(h_BH.shape[0], -1)),
                                    read], axis=-1)
-        gates = self.gru.input_gates(dynamic, slice(0, cfg.dynamic_input_dim)) + caption_gates_B3H
+        gates = dynamic @ dynamic_kernel + caption_gates_B3H
         h_new = self.gru(gates, h_BH)
         out = self.head_out(jnp.tanh(self.head_hidden(h_new)))
         prior_speed, prior_turn = pursuit_prior(cfg, relative_BKF, open_BK)
@@ -337,12 +347,13 @@ def make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK):
     model = Controller(cfg)
     waypoints, mask = sort_waypoints(jnp.asarray(waypoints_BK3, jnp.float32), jnp.asarray(mask_BK, bool))
     caption_gates = model.apply(params, jnp.asarray(caption_BC, jnp.float32), method=Controller.caption_gates)
+    dynamic_kernel = model.apply(params, method=Controller.dynamic_kernel)
 
     def step(carry, frame, T):
         """carry (h, P[t], head[t]) -> new carry, (P[t], head[t], delta[t], speed[t], turn[t]); held for t >= T."""
         h, position, head = carry
-        h_new, speed, turn, delta = model.apply(params, caption_gates, h, position, head, frame, waypoints, mask,
-                                                method=Controller.step)
+        h_new, speed, turn, delta = model.apply(params, caption_gates, dynamic_kernel, h, position, head, frame,
+                                                waypoints, mask, method=Controller.step)
         new_head = head + turn
         new_position = position + speed[:, None] * angles.path_direction(new_head)
         active = frame < T
