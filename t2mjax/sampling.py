@@ -1,4 +1,4 @@
-"""Autoregressive token sampling as one pure `lax.while_loop`, apart from any model.
+"""Autoregressive token sampling as pure `lax.while_loop`s (steps inside sliding windows), apart from any model.
 
 Axes: B batch, V output classes (codes + END), P context tokens given up front, W window tokens,
 M max_tokens (the fixed output buffer).
@@ -87,6 +87,24 @@ def choose_tokens(logits_BV, key, options, num_tokens, end_id):
     return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
 
 
+def choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id):
+    """The loop state after drawing token number state["num_tokens"] from logits_BV for every row.
+
+    Token n uses fold_in(key, n). A row that draws END, or reaches its limit, is done: its later draws are
+    stored as PAD and its length is fixed.
+    """
+    num_tokens = state["num_tokens"]
+    token_B = choose_tokens(logits_BV, jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
+    ends_now_B = ~state["done"] & (token_B == end_id)
+    done_B = state["done"] | ends_now_B
+    token_B = jnp.where(done_B, pad_id, token_B)
+    history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
+    lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
+    num_tokens = num_tokens + 1
+    done_B = done_B | (num_tokens >= limits_B)
+    return dict(state, num_tokens=num_tokens, history=history_BH, done=done_B, lengths=lengths_B)
+
+
 def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id,
                 limits_B=None):
     """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
@@ -115,54 +133,48 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     if limits_B is None:
         limits_B = jnp.full((batch,), max_tokens, jnp.int32)
     limits_B = jnp.clip(jnp.asarray(limits_B, jnp.int32), 0, max_tokens)
-    initial = dict(
+    state = choose(dict(
         num_tokens=jnp.int32(0),
         context_len=jnp.int32(num_context),
-        logits=logits_BV.astype(jnp.float32),
         cache=cache,
         history=history_BH,
         done=limits_B <= 0,
         lengths=limits_B,
-    )
+    ), logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
+    state["num_tokens"] = jnp.where(jnp.all(limits_B <= 0), 0, state["num_tokens"])  # nothing was wanted
 
-    def keep_going(state):
-        return (state["num_tokens"] < max_tokens) & ~jnp.all(state["done"])
+    def finished(state):
+        return (state["num_tokens"] >= max_tokens) | jnp.all(state["done"])
 
-    def body(state):
-        num_tokens = state["num_tokens"]
-        token_B = choose_tokens(state["logits"], jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
-        ends_now_B = ~state["done"] & (token_B == end_id)
-        done_B = state["done"] | ends_now_B
-        token_B = jnp.where(done_B, pad_id, token_B)
-        history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
-        lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
-        num_tokens = num_tokens + 1
-        done_B = done_B | (num_tokens >= limits_B)
+    # Two loops so that no branch ever carries the cache: XLA:CPU copies every cache array into and out of
+    # a lax.cond/switch branch (64 copies of each layer's keys and values per step when the step sat in a
+    # three-way switch). The inner loop feeds tokens while they fit in the block; the outer one re-prefills
+    # the sliding window once per window, the only place a branch (identity or refill) remains.
+    def feed_while_it_fits(state):
+        def fits(state):
+            return ~finished(state) & (state["context_len"] < max_context)
 
-        def skip(cache):
-            return state["logits"], cache
+        def step(state):
+            last_B = jax.lax.dynamic_slice_in_dim(state["history"], num_context + state["num_tokens"] - 1, 1, axis=1)
+            logits_BV, cache = step_fn(last_B[:, 0], state["cache"], state["context_len"] + 1)
+            state = dict(state, cache=cache, context_len=state["context_len"] + 1)
+            return choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
 
-        def advance(cache):
-            logits_BV, cache = step_fn(token_B, cache, state["context_len"] + 1)
-            return logits_BV.astype(jnp.float32), cache
+        return jax.lax.while_loop(fits, step, state)
 
-        def slide(cache):
-            start = num_context + num_tokens - window
-            context_BW = jax.lax.dynamic_slice(history_BH, (0, start), (batch, window))
-            logits_BV, cache = refill_fn(context_BW, cache)
-            return logits_BV.astype(jnp.float32), cache
+    def slide(state):
+        start = num_context + state["num_tokens"] - window
+        context_BW = jax.lax.dynamic_slice(state["history"], (0, start), (batch, window))
+        logits_BV, cache = refill_fn(context_BW, state["cache"])
+        state = dict(state, cache=cache, context_len=jnp.int32(window))
+        return choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
 
-        finished = (num_tokens >= max_tokens) | jnp.all(done_B)
-        fits = state["context_len"] < max_context
-        branch = jnp.where(finished, 0, jnp.where(fits, 1, 2))
-        branches = [skip, advance, slide] if can_slide else [skip, advance]
-        logits_BV, cache = jax.lax.switch(branch, branches, state["cache"])
-        context_len = jnp.where(finished, state["context_len"], jnp.where(fits, state["context_len"] + 1, window))
-        return dict(
-            num_tokens=num_tokens, context_len=context_len, logits=logits_BV, cache=cache,
-            history=history_BH, done=done_B, lengths=lengths_B,
-        )
+    def window_round(state):
+        state = feed_while_it_fits(state)
+        if not can_slide:
+            return state
+        return jax.lax.cond(finished(state), lambda s: s, slide, state)
 
-    final = jax.lax.while_loop(keep_going, body, initial)
+    final = jax.lax.while_loop(lambda s: ~finished(s), window_round, state)
     output = SampleOutput(final["history"][:, num_context:], final["lengths"], final["num_tokens"])
     return output, final["cache"]
