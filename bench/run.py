@@ -11,22 +11,23 @@ What is measured (benchmarks, never tests; times are wall clock after warm-up, m
   with 512 codes, 310-d VQ-VAE of width 512, the ~2 M-parameter controller), random, written once to
   --workdir in the published file layout; `convert.build_bundle` turns them into the bundle t2mjax loads,
   and bench/torch_pipeline.py loads the very same files into the PyTorch reference modules.
-- Stages, at each batch size: CLIP text (77 tokens), controller rollout (200 frames, 8 waypoints), body GPT
+- Stages, at each batch size: CLIP text (clip.encode_text: the ids cut to the 16-token bucket that holds
+  every caption's end), controller rollout (200 frames, 8 waypoints), body GPT
   sampling (exactly 50 tokens on both sides: t2mjax with min_tokens = max_tokens = 50, the reference's own
   sample() with END's logit at -inf; plain multinomial on both), VQ decode (50 tokens -> 200 frames),
   recompose (200 frames). The reference GPT sampler is batch 1 only, as the original is: its batched
   figure is its batch-1 rate (B calls).
 - End to end, 200 frames: t2mjax's Engine.generate (new captions every call, so CLIP runs; the engine's
-  frame bucket for T = 200 is 256 frames / 64 tokens, and rows whose body ran out of travel get follow-up
-  rounds, counted in the JSON) and, for batches, also with captions seen before (cached features: CLIP
+  frame bucket for T = 200 is 256 frames, of which it steps 200 and for which it samples ceil(200 / 4) = 50
+  tokens, and rows whose body ran out of travel get follow-up rounds, counted in the JSON) and, for batches, also with captions seen before (cached features: CLIP
   skipped, as in a `t2mjax batch` job list that repeats captions). The PyTorch pipeline: the six stages in
   sequence at batch 1 (its batched rate is its batch-1 rate).
 - Threads: torch.set_num_threads(os.cpu_count()) with OMP_WAIT_POLICY=PASSIVE (unless set already; see
   the comment at the imports); XLA's CPU client uses every core by default.
 - Memory: the process RSS high-water mark over each measurement (bench/timing.PeakRSS: it includes the
   weights already resident and both frameworks' buffers, so read growth_mb for the stage's own working set).
-- Profile: per-stage share of t2mjax's end-to-end time, measured on the engine's own jitted pieces at the
-  engine's bucket, and each stage's distance from its roofline: FLOPs over this machine's measured fp32
+- Profile: per-stage share of t2mjax's end-to-end time, measured on the engine's own jitted pieces doing
+  the first pass's work, and each stage's distance from its roofline: FLOPs over this machine's measured fp32
   matmul rate (a 2048^3 jnp matmul, in this run) or bytes over its measured matrix-vector bandwidth (a
   128 MB jnp matvec, in this run), whichever is larger. FLOPs and bytes are counted analytically for the
   GPT and the controller (their loops defeat XLA's cost analysis) and by XLA's cost_analysis for the rest.
@@ -287,7 +288,11 @@ class Bench:
     # -------------------------------------------------------------------- the engine's own pieces
 
     def engine_profile(self, batch, x, peaks):
-        """The first pass's pieces, jitted at the engine's bucket for T = 200, and each one's roofline."""
+        """The first pass's pieces as the engine runs them for T = 200, jitted alone, and each one's roofline.
+
+        The same work as pipeline.first_pass: the controller stepped to the batch's T (the bucket's later frames
+        skipped), the body GPT limited to ceil(T / 4) tokens per row, the VQ decode of those tokens, recompose.
+        """
         e, cfg = self.engine, self.cfg
         spec = e.spec(pipeline.frame_bucket(T, e.max_frames))
         params, stats = e.params, e.stats
@@ -295,54 +300,38 @@ class Bench:
         waypoints, mask = pipeline_waypoints(e, x["waypoints"], x["mask"])
         T_B = jnp.full((batch,), T, jnp.int32)
         key = jax.random.PRNGKey(1)
+        options = spec.options(spec.first_tokens, spec.first_tokens)
 
         controller_fn = jax.jit(lambda p, f, w, m, t: pipeline.controller_paths(spec, p, f, w, m, t))
-        gpt_fn = jax.jit(lambda p, f, k: gpt.sample(p, spec.gpt, f, k, spec.options(spec.first_tokens, spec.first_tokens)))
+        gpt_fn = jax.jit(lambda p, f, k, t: gpt.sample(p, spec.gpt, f, k, options, limits_B=pipeline.tokens_for(spec, t)))
         paths = controller_fn(params["controller"], feats, waypoints, mask, T_B)
-        sampled = gpt_fn(params["gpt"], feats, key)
-        ids = jnp.full((batch, spec.max_tokens), spec.gpt.pad_id, jnp.int32).at[:, :spec.first_tokens].set(sampled.ids)
-        lengths = jnp.full((batch,), spec.first_tokens, jnp.int32)
+        sampled = gpt_fn(params["gpt"], feats, key, T_B)
+        tokens = int(np.max(np.asarray(sampled.lengths)))
         decode_fn = jax.jit(lambda v, s, i, n: pipeline.decode_body(spec, v, s, i, n))
-        body, frames = decode_fn(params["vq"], stats, ids, lengths)
+        body, frames = decode_fn(params["vq"], stats, sampled.ids, sampled.lengths)
         place_fn = jax.jit(lambda b, n, P, h, d, t: pipeline.place_on_path(spec, b, n, P, h, d, t))
-        ids_trim = ids[:, :spec.first_tokens]
-        body_trim, _ = decode_fn(params["vq"], stats, ids_trim, lengths)
 
         pieces = {
             "clip_text": (lambda: clip.encode_text(e.clip_params, cfg["clip"], x["ids"]).block_until_ready()),
             "controller": (lambda: jax.block_until_ready(controller_fn(params["controller"], feats, waypoints, mask, T_B))),
-            "gpt_sampling": (lambda: jax.block_until_ready(gpt_fn(params["gpt"], feats, key))),
-            "vq_decode": (lambda: jax.block_until_ready(decode_fn(params["vq"], stats, ids, lengths))),
+            "gpt_sampling": (lambda: jax.block_until_ready(gpt_fn(params["gpt"], feats, key, T_B))),
+            "vq_decode": (lambda: jax.block_until_ready(decode_fn(params["vq"], stats, sampled.ids, sampled.lengths))),
             "recompose": (lambda: jax.block_until_ready(place_fn(body, frames, *paths, T_B))),
-            "vq_decode_first_tokens_only": (lambda: jax.block_until_ready(decode_fn(params["vq"], stats, ids_trim, lengths))),
-            "recompose_first_tokens_only": (lambda: jax.block_until_ready(place_fn(body_trim, frames, *paths, T_B))),
         }
-        # CLIP's attention is causal and the feature is read at <|endoftext|>: cutting the ids to a length
-        # bucket that still holds every row's EOT gives the same feature at a fraction of the work.
-        eot = int(np.max(np.argmax(x["ids"], axis=-1)))
-        short = next(length for length in (16, 32, cfg["clip"].context_length) if eot < length)
-        pad = clip.batch_bucket(batch) - batch
-        ids_full = np.pad(x["ids"], ((0, pad), (0, 0)))
-        ids_short = ids_full[:, :short]
-        pieces["clip_text_short_context"] = lambda: clip._encode_text_bucket(e.clip_params, cfg["clip"],
-                                                                             ids_short).block_until_ready()
-        short_diff = float(np.max(np.abs(np.asarray(clip._encode_text_bucket(e.clip_params, cfg["clip"], ids_short))
-                                         - np.asarray(clip._encode_text_bucket(e.clip_params, cfg["clip"], ids_full)))))
-        placed_full = place_fn(body, frames, *paths, T_B)
-        placed_trim = place_fn(body_trim, frames, *paths, T_B)
-        trim_diff = float(jnp.max(jnp.abs(placed_full[0] - placed_trim[0])))
-        trim_same_valid = bool(jnp.all(placed_full[1] == placed_trim[1]))
         runs = self.runs_for(batch)
         times = {name: measure(call, runs=runs, warmup=1, budget_s=self.budget) for name, call in pieces.items()}
 
-        gpt_flops, gpt_bytes = gpt_counts(spec.gpt, batch, spec.first_tokens)
-        ctrl_flops, ctrl_bytes = controller_counts(params["controller"], batch, spec.frames)
-        clip_counts = xla_counts(lambda p, i: clip._encode_text_bucket(p, cfg["clip"], i), e.clip_params, ids_full)
+        # What clip.encode_text runs: the batch padded to its bucket, the ids cut to the context bucket.
+        context = clip.context_bucket(cfg["clip"], int(np.max(np.argmax(x["ids"], axis=-1))))
+        ids_run = np.pad(x["ids"][:, :context], ((0, clip.batch_bucket(batch) - batch), (0, 0)))
+        gpt_flops, gpt_bytes = gpt_counts(spec.gpt, batch, tokens)
+        ctrl_flops, ctrl_bytes = controller_counts(params["controller"], batch, T)
         counts = {
-            "clip_text": clip_counts,
+            "clip_text": xla_counts(lambda p, i: clip._encode_text_bucket(p, cfg["clip"], i), e.clip_params, ids_run),
             "controller": (ctrl_flops, ctrl_bytes),
             "gpt_sampling": (gpt_flops, gpt_bytes),
-            "vq_decode": xla_counts(lambda v, s, i, n: pipeline.decode_body(spec, v, s, i, n), params["vq"], stats, ids, lengths),
+            "vq_decode": xla_counts(lambda v, s, i, n: pipeline.decode_body(spec, v, s, i, n), params["vq"], stats,
+                                    sampled.ids, sampled.lengths),
             "recompose": xla_counts(lambda b, n, P, h, d, t: pipeline.place_on_path(spec, b, n, P, h, d, t),
                                     body, frames, *paths, T_B),
         }
@@ -361,30 +350,13 @@ class Bench:
                             "roofline_ms": floor, "x_from_roofline": ms / floor if floor > 0 else None,
                             "achieved_gflops": flops / (ms * 1e-3) / 1e9}
         return {
-            "batch": batch, "frames_bucket": spec.frames, "first_tokens": spec.first_tokens,
-            "token_buffer": spec.max_tokens, "stages": stages, "sum_ms": total,
+            "batch": batch, "frames_bucket": spec.frames, "tokens": tokens, "controller_steps": T,
+            "clip_context": context, "stages": stages, "sum_ms": total,
             "bottleneck": max(STAGES, key=lambda n: stages[n]["median_ms"]),
             "counts_from": {"gpt_sampling": "analytic (KV cache: one position per step; weights read once per step)",
                             "controller": "analytic (2 FLOPs per weight per step; weights read once per step)",
                             "clip_text": "XLA cost_analysis", "vq_decode": "XLA cost_analysis",
                             "recompose": "XLA cost_analysis"},
-            "first_tokens_only": {
-                "vq_decode_ms": times["vq_decode_first_tokens_only"]["median_ms"],
-                "recompose_ms": times["recompose_first_tokens_only"]["median_ms"],
-                "saving_ms": (times["vq_decode"]["median_ms"] + times["recompose"]["median_ms"]
-                              - times["vq_decode_first_tokens_only"]["median_ms"]
-                              - times["recompose_first_tokens_only"]["median_ms"]),
-                "max_abs_diff_features": trim_diff, "same_valid_len": trim_same_valid,
-                "what": "the first pass decoding and recomposing only its first_tokens instead of the whole "
-                        f"{spec.max_tokens}-token buffer (a proposed change to pipeline.first_pass)",
-            },
-            "clip_short_context": {
-                "tokens": short, "ms": times["clip_text_short_context"]["median_ms"],
-                "saving_ms": times["clip_text"]["median_ms"] - times["clip_text_short_context"]["median_ms"],
-                "max_abs_diff_vs_77": short_diff,
-                "what": f"CLIP on the ids cut to {short} tokens (every row's EOT inside; causal attention makes the "
-                        "feature the same): a proposed change to clip.encode_text",
-            },
         }
 
 
@@ -442,24 +414,20 @@ def render_markdown(results):
                  "captions each call (CLIP included; its follow-up rounds included where a body ran out of travel: "
                  "see follow_up_rounds_mean in results.json); `end_to_end_one_pass` is tokenize + CLIP + one "
                  "`pipeline.first_pass_jit` (the PyTorch pipeline's work, no follow-up); `end_to_end_cached` reuses "
-                 "captions (CLIP skipped). The engine runs T = 200 in its 256-frame bucket (64 tokens, 256 "
-                 "controller steps).")
+                 "captions (CLIP skipped). The engine runs T = 200 in its 256-frame bucket, stepping the controller "
+                 "200 frames and sampling 50 body tokens (the per-row limit; the bucket's other frames are skipped).")
     goals = results["goals"]
     lines.append("")
     lines.append("| goal | target | measured | met |")
     lines.append("|---|---|---|---|")
     for name, goal in goals.items():
         lines.append(f"| {goal['what']} | {goal['target']} | {goal['measured']:.1f} | {'yes' if goal['met'] else 'no'} |")
-    for batch, p in results.get("projections", {}).items():
-        lines.append("")
-        lines.append(f"Batch {batch} end to end with both proposed changes (projected: measured minus the two "
-                     f"measured savings): {_fmt(p['projected_ms'])} ms ({p['projected_clips_per_s']:.1f} clips/s), "
-                     f"from {_fmt(p['measured_ms'])} ms.")
     for profile in results["profile"]:
         lines.append("")
-        lines.append(f"Profile, t2mjax, batch {profile['batch']} (the engine's jitted pieces at its bucket: "
-                     f"{profile['frames_bucket']} frames, {profile['first_tokens']} tokens; a "
-                     f"{profile['token_buffer']}-token buffer decoded). Peaks measured in this run: "
+        lines.append(f"Profile, t2mjax, batch {profile['batch']} (the first pass's jitted pieces as the engine runs "
+                     f"them for T = {T} in its {profile['frames_bucket']}-frame bucket: {profile['controller_steps']} "
+                     f"controller steps, {profile['tokens']} body tokens, CLIP on {profile['clip_context']} token "
+                     f"positions). Peaks measured in this run: "
                      f"{results['peaks']['matmul_gflops']:.0f} GFLOP/s fp32 matmul, "
                      f"{results['peaks']['matvec_gbps']:.1f} GB/s matvec at 128 MiB "
                      f"({results['peaks']['matvec_8mib_gbps']:.1f} GB/s at 8 MiB, used for the controller). "
@@ -471,15 +439,6 @@ def render_markdown(results):
             lines.append(f"| {name} | {_fmt(s['median_ms'])} | {100 * s['share']:.0f}% | {s['flops'] / 1e9:.2f} | "
                          f"{s['bytes'] / 1e6:.0f} | {s['bound']} | {_fmt(s['roofline_ms'])} | "
                          f"{s['x_from_roofline']:.1f} |")
-        trim = profile["first_tokens_only"]
-        lines.append("")
-        short = profile["clip_short_context"]
-        lines.append(f"Proposed, measured here: decoding only the first pass's {profile['first_tokens']} tokens (not "
-                     f"the whole buffer): VQ {_fmt(trim['vq_decode_ms'])} ms, recompose {_fmt(trim['recompose_ms'])} ms, "
-                     f"saving {_fmt(trim['saving_ms'])} ms (output max abs difference "
-                     f"{trim['max_abs_diff_features']:.1e}, same valid_len: {trim['same_valid_len']}); CLIP on {short['tokens']} instead of 77 tokens: "
-                     f"{_fmt(short['ms'])} ms, saving {_fmt(short['saving_ms'])} ms (max abs difference "
-                     f"{short['max_abs_diff_vs_77']:.1e}).")
     return "\n".join(lines) + "\n"
 
 
@@ -578,17 +537,8 @@ def main(argv=None, script="run.py", extra=None):
                     "what": f"batch {biggest} throughput, clips/s ({kind})",
                     "target": f">= {targets['batched_clips_per_s']:g}", "measured": rate,
                     "met": rate >= targets["batched_clips_per_s"]}
-    projections = {}
-    for profile in profiles:
-        batch = profile["batch"]
-        base = e2e[batch]["end_to_end"]["median_ms"]
-        saving = profile["first_tokens_only"]["saving_ms"] + profile["clip_short_context"]["saving_ms"]
-        projections[str(batch)] = {"measured_ms": base, "saving_ms": saving, "projected_ms": base - saving,
-                                   "projected_clips_per_s": batch / ((base - saving) * 1e-3),
-                                   "what": "end to end minus the two measured savings (first-pass decode of "
-                                           "first_tokens only; CLIP on a short context)"}
     results = {
-        "script": script, "quick": args.quick, "projections": projections,
+        "script": script, "quick": args.quick,
         "device_memory": extra() if extra else None, "T": T, "gpt_tokens": TOKENS, "batches": batches, "machine": env,
         "load_wait": load_wait, "load_average_at_end": list(os.getloadavg()), "wall_s": time.time() - started,
         "torch_threads": torch.get_num_threads(), "torch_device": args.torch_device,
