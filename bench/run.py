@@ -172,6 +172,10 @@ class Bench:
         self.recompose = jax.jit(warp.recompose, static_argnames=("face_sign", "fps"))
 
     def runs_for(self, batch):
+        # Batch-1 calls take well under a second, and this machine's neighbours make single calls swing by
+        # a third: more runs (still within the time budget) give a median that one burst cannot move.
+        if batch == 1:
+            return 5 * self.runs
         return self.runs if batch <= 32 else self.big_runs
 
     def inputs(self, batch):
@@ -223,7 +227,7 @@ class Bench:
         out = {}
         for name, call in calls.items():
             if name == "gpt_sampling":
-                out[name] = timed(call, self.runs, warmup=1, budget_s=self.budget)
+                out[name] = timed(call, self.runs_for(1), warmup=1, budget_s=self.budget)
                 out[name]["measured_batch"] = 1
                 out[name]["note"] = "batch-1 sampler: the batch's time is B x this"
                 sample = tp.sample_tokens(feats_t[:1], generator).cpu()
@@ -279,7 +283,7 @@ class Bench:
         call = lambda: self.torch.generate(captions_for(1, f"torch{next(counter)}"), waypoints[:1], mask[:1], T,  # noqa: E731
                                            seed=next(counter))
         out = call()
-        result = timed(call, self.runs, warmup=1, budget_s=2 * self.budget)
+        result = timed(call, self.runs_for(1), warmup=1, budget_s=2 * self.budget)
         result["valid_len_mean"] = float(out["valid_len"].mean())
         result["clips_per_s"] = 1.0 / (result["median_ms"] * 1e-3)
         result["note"] = "batch 1 (its GPT sampler is batch-1 only); batched throughput = this rate"
