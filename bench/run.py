@@ -54,7 +54,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from bench.controller_rollout import sparse_inputs  # noqa: E402
-from bench.timing import PeakRSS, machine, measure  # noqa: E402
+from bench.timing import PeakRSS, machine, measure, measure_interleaved  # noqa: E402
 from bench.torch_pipeline import TorchPipeline  # noqa: E402
 from t2mjax import clip, constraints, gpt, pipeline, tokenizer, vq, warp  # noqa: E402
 from t2mjax import controller as ctrl  # noqa: E402
@@ -238,6 +238,7 @@ class Bench:
         return out
 
     def jax_end_to_end(self, batch, waypoints, cached):
+        """Engine.generate: (the timed call, what its warm-up call says about the clips)."""
         e = self.engine
         lists = waypoint_lists(waypoints)
         counter = iter(range(10 ** 6))
@@ -248,12 +249,8 @@ class Bench:
             return e.generate(captions, lists, T, jax.random.PRNGKey(1))
 
         clips = call()  # warm-up (compiles), also what the rounds and valid lengths are read from
-        result = timed(call, self.runs_for(batch), warmup=1 if batch <= 32 else 0, budget_s=self.budget)
-        result["follow_up_rounds_mean"] = float(np.mean([c.follow_up_rounds for c in clips]))
-        result["valid_len_mean"] = float(np.mean([c.valid_len for c in clips]))
-        result["compile_count"] = e.compile_count
-        result["clips_per_s"] = batch / (result["median_ms"] * 1e-3)
-        return result
+        return call, {"follow_up_rounds_mean": float(np.mean([c.follow_up_rounds for c in clips])),
+                      "valid_len_mean": float(np.mean([c.valid_len for c in clips])), "compile_count": e.compile_count}
 
     def jax_one_pass(self, batch, waypoints, mask):
         """New captions -> tokenize -> CLIP -> pipeline.first_pass_jit (controller, GPT, VQ, recompose): the
@@ -272,22 +269,37 @@ class Bench:
                                                                  T_B, key))
 
         out = call()
-        result = timed(call, self.runs_for(batch), warmup=1 if batch <= 32 else 0, budget_s=self.budget)
-        result["valid_len_mean"] = float(np.mean(np.asarray(out["valid_len"])))
-        result["needs_more_fraction"] = float(np.mean(np.asarray(out["needs_more"])))
-        result["clips_per_s"] = batch / (result["median_ms"] * 1e-3)
-        return result
+        return call, {"valid_len_mean": float(np.mean(np.asarray(out["valid_len"]))),
+                      "needs_more_fraction": float(np.mean(np.asarray(out["needs_more"])))}
 
     def torch_end_to_end(self, waypoints, mask):
         counter = iter(range(10 ** 6))
         call = lambda: self.torch.generate(captions_for(1, f"torch{next(counter)}"), waypoints[:1], mask[:1], T,  # noqa: E731
                                            seed=next(counter))
         out = call()
-        result = timed(call, self.runs_for(1), warmup=1, budget_s=2 * self.budget)
-        result["valid_len_mean"] = float(out["valid_len"].mean())
-        result["clips_per_s"] = 1.0 / (result["median_ms"] * 1e-3)
-        result["note"] = "batch 1 (its GPT sampler is batch-1 only); batched throughput = this rate"
-        return result
+        return call, {"valid_len_mean": float(out["valid_len"].mean()),
+                      "note": "batch 1 (its GPT sampler is batch-1 only); batched throughput = this rate"}
+
+    def end_to_end(self, batch, x, with_torch):
+        """Every end-to-end variant at this batch, timed in alternation (one call of each per round), so that
+        a slow spell of this shared machine falls on all of them alike and their ratios hold."""
+        calls, extras = {}, {}
+        calls["end_to_end"], extras["end_to_end"] = self.jax_end_to_end(batch, x["waypoints"], cached=False)
+        calls["end_to_end_one_pass"], extras["end_to_end_one_pass"] = self.jax_one_pass(batch, x["waypoints"], x["mask"])
+        if batch > 1:
+            calls["end_to_end_cached"], extras["end_to_end_cached"] = self.jax_end_to_end(batch, x["waypoints"], cached=True)
+        if with_torch:
+            calls["torch"], extras["torch"] = self.torch_end_to_end(x["waypoints"], x["mask"])
+        budget = self.budget * (2 + len(calls))
+        with PeakRSS() as peak:
+            results = measure_interleaved(calls, runs=self.runs_for(batch), warmup=1 if batch <= 32 else 0,
+                                          budget_s=budget)
+        for name, result in results.items():
+            result.update(extras[name])
+            result["memory"] = peak.result  # one region for all the alternated calls
+            result["clips_per_s"] = (1 if name == "torch" else batch) / (result["median_ms"] * 1e-3)
+            result["timed_in_alternation_with"] = sorted(set(calls) - {name})
+        return results
 
     # -------------------------------------------------------------------- the engine's own pieces
 
@@ -418,7 +430,9 @@ def render_markdown(results):
                  "captions each call (CLIP included; its follow-up rounds included where a body ran out of travel: "
                  "see follow_up_rounds_mean in results.json); `end_to_end_one_pass` is tokenize + CLIP + one "
                  "`pipeline.first_pass_jit` (the PyTorch pipeline's work, no follow-up); `end_to_end_cached` reuses "
-                 "captions (CLIP skipped). The engine runs T = 200 in its 256-frame bucket, stepping the controller "
+                 "captions (CLIP skipped). The end-to-end variants of a batch, and the PyTorch pipeline with the batch-1 ones, "
+                 "are timed in alternation (one call of each per round), so a slow spell of the machine falls on all "
+                 "of them. The engine runs T = 200 in its 256-frame bucket, stepping the controller "
                  "200 frames and sampling 50 body tokens (the per-row limit; the bucket's other frames are skipped).")
     goals = results["goals"]
     lines.append("")
@@ -500,17 +514,16 @@ def main(argv=None, script="run.py", extra=None):
     for batch in batches:
         x = bench.inputs(batch)
         stage_results[batch] = {"jax": bench.jax_stages(batch, x), "torch": bench.torch_stages(batch, x)}
-        e2e[batch] = {"end_to_end": bench.jax_end_to_end(batch, x["waypoints"], cached=False)}
-        log(f"  jax   B={batch:3d} end_to_end    {e2e[batch]['end_to_end']['median_ms']:9.1f} ms "
-            f"(follow-up rounds per clip {e2e[batch]['end_to_end']['follow_up_rounds_mean']:.2f})")
-        e2e[batch]["end_to_end_one_pass"] = bench.jax_one_pass(batch, x["waypoints"], x["mask"])
-        log(f"  jax   B={batch:3d} one pass      {e2e[batch]['end_to_end_one_pass']['median_ms']:9.1f} ms")
-        if batch > 1:
-            e2e[batch]["end_to_end_cached"] = bench.jax_end_to_end(batch, x["waypoints"], cached=True)
-            log(f"  jax   B={batch:3d} e2e cached    {e2e[batch]['end_to_end_cached']['median_ms']:9.1f} ms")
-        if torch_e2e is None:  # batch 1 only: measured once, its rate stands for every batch
-            torch_e2e = bench.torch_end_to_end(x["waypoints"], x["mask"])
-            log(f"  torch B=  1 end_to_end    {torch_e2e['median_ms']:9.1f} ms")
+        timed_e2e = bench.end_to_end(batch, x, with_torch=torch_e2e is None)
+        # The PyTorch pipeline is batch 1 only: timed once, alongside the batch-1 runs, its rate stands for all.
+        torch_e2e = timed_e2e.pop("torch", torch_e2e)
+        e2e[batch] = timed_e2e
+        for label, result in timed_e2e.items():
+            rounds = result.get("follow_up_rounds_mean")
+            log(f"  jax   B={batch:3d} {label:22s} {result['median_ms']:9.1f} ms"
+                + (f" (follow-up rounds per clip {rounds:.2f})" if rounds is not None else ""))
+        if batch == batches[0]:
+            log(f"  torch B=  1 end_to_end             {torch_e2e['median_ms']:9.1f} ms")
         e2e[batch]["torch"] = torch_e2e
         if batch in (1, max(batches)):
             profiles.append(bench.engine_profile(batch, x, peaks))

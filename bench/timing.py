@@ -50,6 +50,25 @@ def measure(call, runs=5, warmup=1, budget_s=None):
     return summarise(times)
 
 
+def measure_interleaved(calls, runs=5, warmup=1, budget_s=None):
+    """Time several calls in alternation: each round calls every one of `calls` ({name: call}) once, in order;
+    `runs` rounds after `warmup` untimed ones, fewer (at least one) once `budget_s` seconds are spent. On a
+    shared machine whose speed drifts, the calls then see the same conditions. {name: summarise(...)}."""
+    for _ in range(warmup):
+        for call in calls.values():
+            call()
+    times = {name: [] for name in calls}
+    start = time.perf_counter()
+    rounds = 0
+    while rounds < runs and (not rounds or budget_s is None or time.perf_counter() - start < budget_s):
+        for name, call in calls.items():
+            t0 = time.perf_counter()
+            call()
+            times[name].append(time.perf_counter() - t0)
+        rounds += 1
+    return {name: summarise(values) for name, values in times.items()}
+
+
 def _status_kb(field):
     try:
         with open("/proc/self/status") as handle:
