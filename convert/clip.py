@@ -185,16 +185,6 @@ def _transposed(array):
     return None if array is None else array.T
 
 
-def _fused_qkv(q, k, v):
-    """Three Dense params -> one `in_proj` Dense, q/k/v side by side on the output axis (torch's order)."""
-    parts = (q, k, v)
-    fused = {}
-    for name in ("kernel", "bias"):
-        values = [p[name] for p in parts]
-        fused[name] = None if any(x is None for x in values) else np.concatenate(values, axis=-1)
-    return fused
-
-
 def _consume_ignored(table):
     for key in list(table.state):
         if key.startswith(IGNORED_PREFIXES) or key in IGNORED_KEYS:
@@ -234,7 +224,7 @@ def transformers_params(table, cfg):
         blocks[f"resblocks_{index}"] = {
             "ln_1": table.layer_norm(prefix + "layer_norm1"),
             "attn": {
-                "in_proj": _fused_qkv(*(table.linear(attention + f"{name}_proj") for name in "qkv")),
+                "in_proj": table.fused_linear([attention + f"{name}_proj" for name in "qkv"]),
                 "out_proj": table.linear(attention + "out_proj"),
             },
             "ln_2": table.layer_norm(prefix + "layer_norm2"),

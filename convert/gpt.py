@@ -83,22 +83,14 @@ def _check_equal(consumer, key, expected, atol, what):
     consumer.ignore(key)
 
 
-def _fused_qkv(consumer, prefix):
-    """The separate query, key and value Linears as t2mjax's one `qkv` projection (columns q, then k, then v)."""
-    parts = [consumer.linear(f"{prefix}.{name}") for name in ("query", "key", "value")]
-    if any(part[leaf] is None for part in parts for leaf in ("kernel", "bias")):
-        return {"kernel": None, "bias": None}  # recorded as missing: consumer.finish() names the keys
-    return {"kernel": np.concatenate([part["kernel"] for part in parts], axis=1),
-            "bias": np.concatenate([part["bias"] for part in parts], axis=0)}
-
-
 def _block(consumer, prefix, cfg, what):
     mask = np.tril(np.ones((cfg.block_size, cfg.block_size), np.float32))[None, None]
     _check_equal(consumer, f"{prefix}.attn.mask", mask, 0.0, what)
     return {
         "ln1": consumer.layer_norm(f"{prefix}.ln1"),
         "ln2": consumer.layer_norm(f"{prefix}.ln2"),
-        "attn": {"qkv": _fused_qkv(consumer, f"{prefix}.attn"), "proj": consumer.linear(f"{prefix}.attn.proj")},
+        "attn": {"qkv": consumer.fused_linear([f"{prefix}.attn.{name}" for name in ("query", "key", "value")]),
+                 "proj": consumer.linear(f"{prefix}.attn.proj")},
         "mlp": {"0": consumer.linear(f"{prefix}.mlp.0"), "2": consumer.linear(f"{prefix}.mlp.2")},
     }
 

@@ -1,7 +1,7 @@
 """Mapping tables from torch state-dict keys to Flax parameters.
 
 A converter builds its tree through a KeyConsumer: each torch key is taken once through a named helper
-(`linear`, `conv1d`, `layer_norm`, `embed`, `raw`) or ignored by name, and `finish()` fails listing every
+(`linear`, `fused_linear`, `conv1d`, `layer_norm`, `embed`, `raw`) or ignored by name, and `finish()` fails listing every
 key that was neither, so a checkpoint of another layout never converts silently.
 """
 
@@ -54,6 +54,16 @@ class KeyConsumer:
         if bias:
             params["bias"] = self.take(f"{prefix}.bias")
         return params
+
+    def fused_linear(self, prefixes):
+        """Several torch Linears on the same input as one Dense: their outputs side by side, in `prefixes` order
+        (a fused q/k/v projection). Any missing key leaves the kernel and bias None (finish() names the keys)."""
+        parts = [self.linear(prefix) for prefix in prefixes]
+        fused = {}
+        for name in ("kernel", "bias"):
+            values = [part[name] for part in parts]
+            fused[name] = None if any(value is None for value in values) else np.concatenate(values, axis=-1)
+        return fused
 
     def conv1d(self, prefix):
         """torch Conv1d (out, in, k) -> Flax Conv kernel (k, in, out)."""
