@@ -202,7 +202,7 @@ def _finish(spec, params, stats, ids_BN, lengths_B, P_BT2, head_BT, delta_BT, T_
 # ------------------------------------------------------------------------------------------ passes
 
 def first_pass(spec, params, stats, feats_BC, waypoints_BK3, mask_BK, T_B, key):
-    """Controller rollout -> body GPT (first_tokens, sliding window) -> VQ decode -> recompose."""
+    """Controller rollout -> body GPT (ceil(T_b / 4) tokens per row, sliding window) -> VQ decode -> recompose."""
     P_BT2, head_BT, delta_BT = controller_paths(spec, params["controller"], feats_BC, waypoints_BK3, mask_BK, T_B)
     options = spec.options(spec.first_tokens, spec.first_tokens)
     sampled = gpt.sample(params["gpt"], spec.gpt, feats_BC, jax.random.fold_in(key, 0), options,
@@ -235,10 +235,10 @@ def continue_pass(spec, params, stats, feats_BC, context_BK, start_tau_B, start_
 
 def extend(spec, params, stats, feats_BC, ids_BN, lengths_B, grow_B, P_BT2, head_BT, delta_BT, T_B, key, round_index,
            start_tau_B):
-    """One cap-and-reinfer round: rows with grow_B get follow_tokens more tokens; then decode and recompose."""
+    """One cap-and-reinfer round: rows with grow_B get ceil(T_b / 4) more tokens; then decode and recompose."""
     prefix_BW = jnp.take_along_axis(ids_BN, lengths_B[:, None] - spec.keep + jnp.arange(spec.keep)[None, :], axis=1)
     options = spec.options(spec.follow_tokens, spec.follow_tokens)
-    limits_B = jnp.where(grow_B, jnp.minimum(tokens_for(spec, T_B), spec.follow_tokens), 0)
+    limits_B = jnp.where(grow_B, tokens_for(spec, T_B), 0)  # T_b <= the bucket, so <= follow_tokens
     more = gpt.continue_sample(params["gpt"], spec.gpt, feats_BC, prefix_BW, spec.keep,
                                jax.random.fold_in(key, round_index), options, limits_B=limits_B)
     appended_BN = jax.vmap(lambda row, new, start: jax.lax.dynamic_update_slice(row, new, (start,)))(

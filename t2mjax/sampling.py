@@ -87,24 +87,6 @@ def choose_tokens(logits_BV, key, options, num_tokens, end_id):
     return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
 
 
-def choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id):
-    """The loop state after drawing token number state["num_tokens"] from logits_BV for every row.
-
-    Token n uses fold_in(key, n). A row that draws END, or reaches its limit, is done: its later draws are
-    stored as PAD and its length is fixed.
-    """
-    num_tokens = state["num_tokens"]
-    token_B = choose_tokens(logits_BV, jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
-    ends_now_B = ~state["done"] & (token_B == end_id)
-    done_B = state["done"] | ends_now_B
-    token_B = jnp.where(done_B, pad_id, token_B)
-    history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
-    lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
-    num_tokens = num_tokens + 1
-    done_B = done_B | (num_tokens >= limits_B)
-    return dict(state, num_tokens=num_tokens, history=history_BH, done=done_B, lengths=lengths_B)
-
-
 def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id,
                 limits_B=None):
     """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
@@ -133,14 +115,29 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     if limits_B is None:
         limits_B = jnp.full((batch,), max_tokens, jnp.int32)
     limits_B = jnp.clip(jnp.asarray(limits_B, jnp.int32), 0, max_tokens)
-    state = choose(dict(
+
+    def draw(state, logits_BV):
+        """The state after drawing token number state["num_tokens"] (key fold_in(key, n)) for every row. A row
+        that draws END, or reaches its limit, is done: its later draws are stored as PAD, its length is fixed."""
+        num_tokens = state["num_tokens"]
+        token_B = choose_tokens(logits_BV, jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
+        ends_now_B = ~state["done"] & (token_B == end_id)
+        done_B = state["done"] | ends_now_B
+        token_B = jnp.where(done_B, pad_id, token_B)
+        history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
+        lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
+        num_tokens = num_tokens + 1
+        done_B = done_B | (num_tokens >= limits_B)
+        return dict(state, num_tokens=num_tokens, history=history_BH, done=done_B, lengths=lengths_B)
+
+    state = draw(dict(
         num_tokens=jnp.int32(0),
         context_len=jnp.int32(num_context),
         cache=cache,
         history=history_BH,
         done=limits_B <= 0,
         lengths=limits_B,
-    ), logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
+    ), logits_BV)
     state["num_tokens"] = jnp.where(jnp.all(limits_B <= 0), 0, state["num_tokens"])  # nothing was wanted
 
     def finished(state):
@@ -158,7 +155,7 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
             last_B = jax.lax.dynamic_slice_in_dim(state["history"], num_context + state["num_tokens"] - 1, 1, axis=1)
             logits_BV, cache = step_fn(last_B[:, 0], state["cache"], state["context_len"] + 1)
             state = dict(state, cache=cache, context_len=state["context_len"] + 1)
-            return choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
+            return draw(state, logits_BV)
 
         return jax.lax.while_loop(fits, step, state)
 
@@ -167,7 +164,7 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
         context_BW = jax.lax.dynamic_slice(state["history"], (0, start), (batch, window))
         logits_BV, cache = refill_fn(context_BW, state["cache"])
         state = dict(state, cache=cache, context_len=jnp.int32(window))
-        return choose(state, logits_BV, key, options, num_context, limits_B, max_tokens, end_id, pad_id)
+        return draw(state, logits_BV)
 
     def window_round(state):
         state = feed_while_it_fits(state)
