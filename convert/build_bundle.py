@@ -8,10 +8,9 @@ The assets directory holds the model card's files:
 and --clip names a CLIP text tower (OpenAI ViT-B-32.pt, or a transformers folder / file). Steps:
 1. the three .pth files must have the published md5s (convert/torch_io.KNOWN_MD5); a mismatch is an error
    unless verify_md5=False (--no-md5-check), e.g. for the synthetic assets of tests/synthetic_assets.py;
-2. the four converters' state-dict functions build each parameter tree (their own file writers are not
-   used: the bundle is written once, by t2mjax.bundle.save_bundle, which reloads and compares it);
-3. the stats are read and validated, the root mode is read off Std.npy (motion.detect_root_mode) and logged;
-4. the components are checked against each other (feature widths, code counts).
+2. the four converters' state-dict functions build each component's variables (the bundle is written once, by
+   t2mjax.bundle.save_bundle, which checks the components against each other, reloads and compares);
+3. the stats are read and validated, the root mode is read off Std.npy (motion.detect_root_mode) and logged.
 The controller's max_frames (the engine's longest clip) is not in its weights: CONTROLLER_FIELDS sets it to
 600, the model card's "Max frames (20-600)".
 """
@@ -27,11 +26,7 @@ from convert import controller as convert_controller
 from convert import gpt as convert_gpt
 from convert import vq as convert_vq
 from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum, verify_md5
-from t2mjax import bundle, checkpoint, motion
-from t2mjax import controller as controller_model
-from t2mjax import gpt as gpt_model
-from t2mjax import vq as vq_model
-from t2mjax.clip import param_shapes as clip_param_shapes
+from t2mjax import bundle, motion
 from t2mjax.angles import FACE_SIGN
 
 CONTROLLER_FILE = "ctrl_head_v18/ctrl_best.pth"
@@ -66,24 +61,7 @@ def read_stats(assets):
             stats[name] = np.load(path, allow_pickle=False)
         except ValueError as error:
             raise ValueError(f"stats: {path} is not a plain .npy array ({error})") from None
-    stats = bundle.validate_stats(stats)
-    motion.check_stats(stats["Mean"], stats["Std"])
-    return stats
-
-
-def _check_components(clip_cfg, vq_cfg, gpt_cfg, controller_cfg, stats):
-    feature = clip_cfg.embed_dim
-    rules = [
-        (gpt_cfg.clip_dim == feature, f"gpt clip_dim {gpt_cfg.clip_dim} != CLIP feature width {feature}"),
-        (controller_cfg.caption_dim == feature,
-         f"controller caption_dim {controller_cfg.caption_dim} != CLIP feature width {feature}"),
-        (vq_cfg.nb_code == gpt_cfg.num_vq, f"vq nb_code {vq_cfg.nb_code} != gpt num_vq {gpt_cfg.num_vq}"),
-        (vq_cfg.input_width == len(stats["ActiveDims"]),
-         f"vq input width {vq_cfg.input_width} != {len(stats['ActiveDims'])} ActiveDims"),
-    ]
-    for ok, message in rules:
-        if not ok:
-            raise ValueError(f"components: {message}")
+    return bundle.validate_stats(stats)
 
 
 def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None, controller_fields=None, log=print):
@@ -105,13 +83,13 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
         + ", ".join(f"{files[k]} {v}" for k, v in md5s.items()))
 
     state = load_state_dict(full["controller"])
-    controller_params = convert_controller.params_from_state_dict(state, what=full["controller"])
+    controller_variables = convert_controller.params_from_state_dict(state, what=full["controller"])
     fields = dict(CONTROLLER_FIELDS if controller_fields is None else controller_fields)
     controller_cfg = convert_controller.infer_config(state, **fields)
 
     state = load_state_dict(full["gpt"], wrapper_key="trans")
     heads, heads_from = convert_gpt.heads_from(gpt_heads, None)
-    gpt_params, gpt_cfg, report = convert_gpt.convert_state_dict(state, heads, what=full["gpt"])
+    gpt_variables, gpt_cfg, report = convert_gpt.convert_state_dict(state, heads, what=full["gpt"])
     log(f"gpt: {gpt_cfg.num_layers} blocks per half, {gpt_cfg.embed_dim} d, heads {heads} ({heads_from})")
     if report["ignored_all_zero"]:
         log(f"gpt: ignored all-zero tensors outside the T2M layout: {report['ignored_all_zero']}")
@@ -120,12 +98,11 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
     vq_variables, vq_cfg = convert_vq.convert_state_dict(state, what=full["vq"])
 
     clip_source = convert_clip.resolve_checkpoint(clip)
-    clip_params, clip_cfg, clip_layout = convert_clip.state_dict_to_params(
+    clip_variables, clip_cfg, clip_layout = convert_clip.state_dict_to_variables(
         convert_clip.load_clip_state_dict(clip_source), what=clip_source)
     log(f"clip: {clip_layout} layout, {clip_cfg.layers} layers, width {clip_cfg.width}, feature {clip_cfg.embed_dim}")
 
     stats = read_stats(assets)
-    _check_components(clip_cfg, vq_cfg, gpt_cfg, controller_cfg, stats)
     mode, reason = motion.detect_root_mode(stats["Std"], stats["ActiveDims"])
     log(f"root mode: {mode.value} ({reason})")
 
@@ -133,14 +110,10 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
     sources["clip"] = {"file": os.path.basename(clip_source), "md5": md5sum(clip_source)}
     for name in bundle.STATS:
         sources[f"stats.{name}"] = {"file": files[f"stats.{name}"], "md5": md5sum(full[f"stats.{name}"])}
-    components = {"clip": (clip_params, clip_cfg), "vq": (vq_variables, vq_cfg), "gpt": (gpt_params, gpt_cfg),
-                  "controller": (controller_params, controller_cfg)}
-    expected = {"clip": clip_param_shapes(clip_cfg), "vq": vq_model.abstract_variables(vq_cfg),
-                "gpt": gpt_model.param_shapes(gpt_cfg), "controller": controller_model.param_shapes(controller_cfg)}
-    for name, (params, _) in components.items():
-        checkpoint.check_tree_matches(params, expected[name], f"components.{name}")
+    parts = {"clip": (clip_variables, clip_cfg, {"layout": clip_layout}), "vq": (vq_variables, vq_cfg, {}),
+             "gpt": (gpt_variables, gpt_cfg, {"conversion": report}), "controller": (controller_variables, controller_cfg, {})}
     layout = {"root_mode": mode.value, "face_sign": FACE_SIGN, "fps": FPS}
-    loaded = bundle.save_bundle(out, components, stats, layout, sources, force=force)
+    loaded = bundle.save_bundle(out, parts, stats, layout, sources, force=force)
     log(f"wrote {loaded.path}")
     return loaded
 

@@ -15,12 +15,10 @@ directory's config.json, else `width // 64` (the rule of OpenAI's `build_model`;
 
     python -m convert.clip IN OUT_DIR [--force] [--heads H]
 
-OUT_DIR gets `params/` (the orbax tree, restored and compared after writing) and `config.json` (the
-CLIPTextConfig, the source file's name, layout and md5).
+OUT_DIR is a component directory (t2mjax.components; the source file's name, layout and md5 in its meta).
 """
 
 import argparse
-import hashlib
 import json
 import os
 import re
@@ -30,11 +28,10 @@ import zipfile
 
 import numpy as np
 
-from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import load_state_dict, md5sum
-from t2mjax.checkpoint import restore_tree
-from t2mjax.clip import CLIPTextConfig, param_shapes
+from t2mjax import checkpoint, components
+from t2mjax.clip import CLIPTextConfig
 
 # OpenAI publishes sha256s (in the download URL that clip.load checks), not md5s.
 KNOWN_SHA256 = {"ViT-B-32.pt": "40d365715913c9da98579312b702a82c18be219cc2a73407c4526f58eba950af"}
@@ -54,14 +51,6 @@ IGNORED_KEYS = (
 OPENAI_MARKER = "token_embedding.weight"
 HF_MARKER = "text_model.embeddings.token_embedding.weight"
 HF_CHECKPOINT_FILES = ("model.safetensors", "pytorch_model.bin")
-
-
-def sha256sum(path, chunk_size=1 << 20):
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(chunk_size), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def is_torchscript_archive(path):
@@ -117,7 +106,7 @@ def load_clip_state_dict(path):
     path = resolve_checkpoint(path)
     expected = KNOWN_SHA256.get(os.path.basename(path))
     if expected is not None:
-        actual = sha256sum(path)
+        actual = checkpoint.file_hash(path)
         if actual != expected:
             raise ValueError(f"{path}: sha256 is {actual}, expected {expected} (a different or damaged file)")
     if path.endswith(".safetensors"):
@@ -240,36 +229,27 @@ def transformers_params(table, cfg):
     }
 
 
-def state_dict_to_params(state, what="CLIP checkpoint", heads=None):
-    """(params, cfg, layout) from a CLIP state dict of either layout; fails listing unconsumed keys."""
+def state_dict_to_variables(state, what="CLIP checkpoint", heads=None):
+    """(variables, cfg, layout) from a CLIP state dict of either layout; fails listing unconsumed keys."""
     layout = detect_layout(state, what)
     cfg = infer_config(state, layout, what, heads=heads)
     table = KeyConsumer(state, f"{what} ({layout} layout CLIP text tower)")
     _consume_ignored(table)
     params = (openai_params if layout == "openai" else transformers_params)(table, cfg)
     table.finish()
-    return params, cfg, layout
+    return {"params": params}, cfg, layout
 
 
-def convert(checkpoint, out_dir, force=False, heads=None):
-    """Convert `checkpoint` into `out_dir` (params/ + config.json); returns (params, cfg) as restored."""
-    out_dir = refuse_existing(out_dir, force)
-    source = resolve_checkpoint(checkpoint)
+def convert(source_path, out_dir, force=False, heads=None):
+    """Convert `source_path` into the component directory `out_dir`; returns (variables, cfg) as restored."""
+    checkpoint.refuse_existing(out_dir, force)
+    source = resolve_checkpoint(source_path)
     if heads is None:
-        heads = heads_from_model_directory(checkpoint)
-    state = load_clip_state_dict(source)
-    params, cfg, layout = state_dict_to_params(state, what=source, heads=heads)
-    manifest = {"config": cfg.to_dict(), "source": os.path.basename(source), "layout": layout, "md5": md5sum(source)}
-    restored = write_component(out_dir, "params", params, param_shapes(cfg), "config.json", manifest, force=force,
-                               what=f"{source} -> clip params")
-    return restored, cfg
-
-
-def load_converted(out_dir):
-    """(params, cfg) from a directory written by `convert`."""
-    with open(os.path.join(out_dir, "config.json")) as handle:
-        cfg = CLIPTextConfig.from_dict(json.load(handle)["config"])
-    return restore_tree(os.path.join(out_dir, "params"), param_shapes(cfg), what=f"{out_dir} (clip params)"), cfg
+        heads = heads_from_model_directory(source_path)
+    variables, cfg, layout = state_dict_to_variables(load_clip_state_dict(source), what=source, heads=heads)
+    meta = {"source": {"file": os.path.basename(source), "md5": md5sum(source)}, "layout": layout}
+    saved = components.save(out_dir, "clip", variables, cfg, meta, force=force)
+    return saved.variables, cfg
 
 
 def main(argv=None):

@@ -2,8 +2,7 @@
 
     python -m convert.controller IN.pth OUT_DIR [--force] [--wrapper-key KEY] [--set FIELD=VALUE ...]
 
-OUT_DIR gets `controller/` (the orbax parameter tree) and `controller.json` (the ControllerConfig, the source
-file name and its md5). Sizes are inferred from the tensor shapes; the fields a state dict cannot carry
+OUT_DIR is a component directory (t2mjax.components; the source file name and md5 in its meta). Sizes are inferred from the tensor shapes; the fields a state dict cannot carry
 (max_frames, max_waypoints, fps, the scales) are the ControllerConfig defaults unless given with --set.
 
 The published `ctrl_head_v18/ctrl_best.pth` has an unpublished layout. t2mjax defines its own controller and
@@ -13,16 +12,14 @@ keys, until its layout is known. A file with the published name is md5-checked f
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
 import numpy as np
 
-from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
-from t2mjax import checkpoint
+from t2mjax import checkpoint, components
 from t2mjax import controller as ctrl
 
 PUBLISHED_NAME = "ctrl_head_v18/ctrl_best.pth"
@@ -79,28 +76,19 @@ def infer_config(state, **fields):
 
 
 def convert(in_path, out_dir, force=False, wrapper_key=None, **fields):
-    """Convert, save to out_dir (staged, renamed at the end), reload and compare. Returns (cfg, params)."""
-    out_dir = refuse_existing(out_dir, force)
+    """Convert into the component directory out_dir (staged, checked by reloading). Returns (cfg, variables)."""
+    checkpoint.refuse_existing(out_dir, force)
     normalised = in_path.replace(os.sep, "/")
     expected_md5 = KNOWN_MD5[PUBLISHED_NAME] if normalised.endswith(PUBLISHED_NAME) else None
     state = load_state_dict(in_path, wrapper_key=wrapper_key, expected_md5=expected_md5)
-    params = params_from_state_dict(state, what=in_path)
+    variables = params_from_state_dict(state, what=in_path)
     cfg = infer_config(state, **fields)
     # Shapes that disagree with each other (e.g. a GRU input width that is not the sum of the projections).
-    checkpoint.check_tree_matches(params, ctrl.param_shapes(cfg), in_path)
-
-    manifest = {"config": cfg.to_dict(), "source": os.path.basename(in_path), "source_md5": md5sum(in_path),
-                "num_parameters": ctrl.num_parameters(params)}
-    write_component(out_dir, "controller", params, ctrl.param_shapes(cfg), "controller.json", manifest, force=force,
-                    what=in_path)
-    return cfg, params
-
-
-def load(out_dir):
-    """(cfg, params) from a converted (or trained) directory."""
-    with open(os.path.join(out_dir, "controller.json")) as handle:
-        cfg = ctrl.ControllerConfig.from_dict(json.load(handle)["config"])
-    return cfg, checkpoint.restore_tree(os.path.join(out_dir, "controller"), ctrl.param_shapes(cfg))
+    checkpoint.check_tree_matches(variables, ctrl.abstract(cfg), in_path)
+    meta = {"source": {"file": os.path.basename(in_path), "md5": md5sum(in_path)},
+            "num_parameters": ctrl.num_parameters(variables)}
+    components.save(out_dir, "controller", variables, cfg, meta, force=force)
+    return cfg, variables
 
 
 def _parse_fields(pairs):

@@ -12,7 +12,7 @@ other unknown or missing key fails the conversion.
 
     python -m convert.gpt IN.pth OUT_DIR --heads 8 [--config gpt.json] [--force]
 
-writes OUT_DIR/params (orbax) and OUT_DIR/config.json ({"config": GPTConfig, "conversion": report}).
+writes the component directory OUT_DIR (t2mjax.components; the conversion report in its meta).
 """
 
 import argparse
@@ -23,10 +23,9 @@ import sys
 
 import numpy as np
 
-from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
-from t2mjax import checkpoint, gpt
+from t2mjax import checkpoint, components, gpt
 
 DEFAULT_HEADS = 8  # the published body GPT's model card: "4 layers / 512 d / 8 heads"
 SINUSOID_ATOL = 1e-5
@@ -96,7 +95,7 @@ def _block(consumer, prefix, cfg, what):
 
 
 def convert_state_dict(state, n_head=DEFAULT_HEADS, what="gpt checkpoint"):
-    """(params, GPTConfig, report) from a Text2Motion_Transformer state dict of numpy arrays."""
+    """(variables, GPTConfig, report) from a Text2Motion_Transformer state dict of numpy arrays."""
     cfg = infer_config(state, n_head, what)
     consumer = KeyConsumer(state, what)
     base = {
@@ -120,8 +119,8 @@ def convert_state_dict(state, n_head=DEFAULT_HEADS, what="gpt checkpoint"):
             consumer.ignore(key)
     consumer.finish()  # fails on missing keys and on non-zero unknown tensors, listing them
 
-    params = {"trans_base": base, "trans_head": head}
-    checkpoint.check_tree_matches(params, gpt.param_shapes(cfg), what)
+    variables = {"params": {"trans_base": base, "trans_head": head}}
+    checkpoint.check_tree_matches(variables, gpt.abstract(cfg), what)
     report = {
         "num_keys": len(state),
         "skipped_by_name": ["attn.mask (x%d, causal triangle verified)" % cfg.num_blocks,
@@ -129,7 +128,7 @@ def convert_state_dict(state, n_head=DEFAULT_HEADS, what="gpt checkpoint"):
                             "trans_base.pos_embed.embed (verified equal to the recomputed sinusoid)"],
         "ignored_all_zero": zero_extras,
     }
-    return params, cfg, report
+    return variables, cfg, report
 
 
 def heads_from(heads, config_path):
@@ -149,26 +148,25 @@ def heads_from(heads, config_path):
 
 
 def convert_file(in_path, out_dir, heads=None, config_path=None, force=False):
-    """Convert, save OUT_DIR/params and OUT_DIR/config.json, verify the round trip; returns (cfg, report)."""
-    out_dir = refuse_existing(out_dir, force)
+    """Convert into the component directory out_dir (staged, checked by reloading); returns (cfg, report)."""
+    checkpoint.refuse_existing(out_dir, force)
     md5 = None
     for name, known in KNOWN_MD5.items():
         if os.path.abspath(in_path).endswith(os.sep + name) or os.path.basename(in_path) == name:
             md5 = known
     state = load_state_dict(in_path, wrapper_key="trans", expected_md5=md5)
     n_head, head_source = heads_from(heads, config_path)
-    params, cfg, report = convert_state_dict(state, n_head, what=in_path)
+    variables, cfg, report = convert_state_dict(state, n_head, what=in_path)
     report.update(source=os.path.basename(in_path), md5=md5 or md5sum(in_path), md5_verified=md5 is not None,
                   n_head_from=head_source)
-    write_component(out_dir, "params", params, gpt.param_shapes(cfg), "config.json",
-                    {"config": cfg.to_dict(), "conversion": report}, force=force, what=in_path)
+    components.save(out_dir, "gpt", variables, cfg, {"conversion": report}, force=force)
     return cfg, report
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", help="the .pth file ({'trans': state_dict} or a bare state dict)")
-    parser.add_argument("out_dir", help="output directory (params/ and config.json)")
+    parser.add_argument("out_dir", help="output component directory")
     parser.add_argument("--heads", type=int, default=None, help=f"attention heads (default {DEFAULT_HEADS})")
     parser.add_argument("--config", default=None, help="a JSON file with n_head (a GPTConfig dict)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing conversion")

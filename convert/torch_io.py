@@ -1,9 +1,8 @@
 """Reading the published .pth files: md5 check, wrapper keys, `module.` prefixes, tensors to numpy."""
 
-import hashlib
 import os
 
-import numpy as np
+from t2mjax.checkpoint import file_hash
 
 # md5s of the published files (SYSTEM.md, model card), by the file's path relative to the assets directory.
 KNOWN_MD5 = {
@@ -13,12 +12,8 @@ KNOWN_MD5 = {
 }
 
 
-def md5sum(path, chunk_size=1 << 20):
-    digest = hashlib.md5()
-    with open(path, "rb") as handle:
-        for chunk in iter(lambda: handle.read(chunk_size), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+def md5sum(path):
+    return file_hash(path, "md5")
 
 
 def verify_md5(path, expected):

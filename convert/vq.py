@@ -3,10 +3,10 @@
     python -m convert.vq vqvae.pth OUT_DIR [--force] [--no-md5-check | --md5 HASH]
 
 Accepts `{'net': state_dict}` (how train_vq.py saves), a bare state dict, keys with or without `vqvae.`
-(HumanVQVAE around VQVAE_251) and `module.` (DataParallel). Sizes come from the tensors' shapes (VQConfig.from_state_dict); every key is
-consumed by the table below or the conversion fails listing missing and unexpected keys. The output
-directory holds `tree/` (orbax, restored and compared after writing) and `config.json` (VQConfig plus the
-source file's name and md5); `t2mjax.vq.load_converted` reads it back without torch.
+(HumanVQVAE around VQVAE_251) and `module.` (DataParallel). Sizes come from the tensors' shapes
+(VQConfig.from_state_dict); every key is consumed by the table below or the conversion fails listing missing and
+unexpected keys. OUT_DIR is a component directory (t2mjax.components; the source file's name and md5 in its meta),
+read back without torch by t2mjax.components.load.
 
 md5: a file named `vqvae.pth` must be the published one (KNOWN_MD5) unless --no-md5-check; any other
 name is converted as is, its md5 recorded, and reported as the published file when it happens to match.
@@ -22,9 +22,8 @@ import jax
 import numpy as np
 
 from convert import torch_io
-from convert.output import refuse_existing, write_component
 from convert.table import KeyConsumer
-from t2mjax import checkpoint, vq
+from t2mjax import checkpoint, components, vq
 
 PUBLISHED_NAME = "vqvae.pth"
 WRAPPER_KEY = "net"
@@ -79,7 +78,7 @@ def convert_state_dict(state, what="VQ-VAE checkpoint", **unstored):
     consumer = KeyConsumer(state, what)
     variables = _table(consumer, cfg, vq.key_prefix(state))
     consumer.finish()
-    checkpoint.check_tree_matches(variables, vq.abstract_variables(cfg), what)
+    checkpoint.check_tree_matches(variables, vq.abstract(cfg), what)
     return variables, cfg
 
 
@@ -98,31 +97,22 @@ def check_md5(path, required_md5=None, check_published=True):
 
 
 def convert_file(path, out_dir, force=False, required_md5=None, check_published=True, **unstored):
-    """Convert `path` and write `out_dir/{tree, config.json}`; returns (variables, cfg, meta).
-
-    Nothing is written unless the conversion validates; the directory is assembled beside `out_dir` and
-    renamed into place, so an existing `out_dir` is either kept (no --force) or replaced whole.
-    """
-    out_dir = refuse_existing(out_dir, force)
+    """Convert `path` into the component directory `out_dir` (staged, checked by reloading); (variables, cfg, meta)."""
+    checkpoint.refuse_existing(out_dir, force)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: checkpoint file not found")
     md5, is_published = check_md5(path, required_md5, check_published)
     state = torch_io.load_state_dict(path, wrapper_key=WRAPPER_KEY)
     variables, cfg = convert_state_dict(state, what=path, **unstored)
-    meta = {
-        "component": "vq",
-        "config": cfg.to_dict(),
-        "source": {"file": os.path.basename(path), "md5": md5, "published": is_published},
-    }
-    write_component(out_dir, vq.TREE_NAME, variables, vq.abstract_variables(cfg), vq.CONFIG_NAME, meta, force=force,
-                    what=f"{path} -> orbax")
+    meta = {"source": {"file": os.path.basename(path), "md5": md5, "published": is_published}}
+    components.save(out_dir, "vq", variables, cfg, meta, force=force)
     return variables, cfg, meta
 
 
 def _parser():
     parser = argparse.ArgumentParser(prog="python -m convert.vq", description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", help="the .pth file ({'net': state_dict} or a bare state dict)")
-    parser.add_argument("out_dir", help="output directory (tree/ and config.json)")
+    parser.add_argument("out_dir", help="output component directory")
     parser.add_argument("--force", action="store_true", help="replace out_dir if it exists")
     md5 = parser.add_mutually_exclusive_group()
     md5.add_argument("--no-md5-check", action="store_true", help=f"convert a file named {PUBLISHED_NAME} that is not the published one")

@@ -1,16 +1,12 @@
-"""CLIP text tower (OpenAI ViT-B/32 text encoder) in Flax: token ids [B, N] -> caption features [B, E].
+"""CLIP text tower (OpenAI ViT-B/32 text encoder) in Flax: token ids [B, N] -> caption features [B, C].
 
-The tower of OpenAI CLIP `encode_text`: token + positional embedding, a causal pre-LayerNorm transformer with
-QuickGELU MLPs, `ln_final`, the hidden state at the end-of-text position (the argmax of the ids, since
-<|endoftext|> has the highest id) times `text_projection`. The feature is not L2-normalised; the caption
-conditioning of the body GPT and the controller uses it as it is.
+Axis letters: B batch (captions), N token positions (77), D width, H heads, E head width, F MLP width,
+C caption feature width (text_projection's output).
 
-Parameter names mirror OpenAI's state dict (`token_embedding`, `positional_embedding`,
-`transformer.resblocks.N.{ln_1, attn.in_proj, attn.out_proj, ln_2, mlp.c_fc, mlp.c_proj}`, `ln_final`,
-`text_projection`), so convert/clip.py reads like a diff against it.
-
-Axes: B batch (captions), N token positions (77), D width, H heads, K head width (D / H), F MLP width,
-E output feature width.
+OpenAI's `encode_text`: token + positional embedding, a causal pre-LayerNorm transformer with QuickGELU MLPs,
+`ln_final`, the hidden state at the end-of-text position (the argmax of the ids: <|endoftext|> has the highest
+id) times `text_projection`. The feature is not L2-normalised. Parameter names mirror OpenAI's state dict, so
+convert/clip.py reads like a diff against it.
 """
 
 import dataclasses
@@ -20,14 +16,13 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Array, Float, Int
 
+from t2mjax import buckets
+from t2mjax.attention import attend
 from t2mjax.config import DictConfig
 
-_PRECISIONS = {
-    "default": jax.lax.Precision.DEFAULT,
-    "high": jax.lax.Precision.HIGH,
-    "highest": jax.lax.Precision.HIGHEST,
-}
+PRECISIONS = ("default", "high", "highest")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,7 +34,7 @@ class CLIPTextConfig(DictConfig):
     width: int = 512
     heads: int = 8
     layers: int = 12
-    embed_dim: int = 512  # width of text_projection's output, the caption feature
+    embed_dim: int = 512  # text_projection's output: the caption feature width
     mlp_ratio: int = 4
     layer_norm_eps: float = 1e-5  # torch's LayerNorm default, which CLIP uses
     # fp32 parity with PyTorch needs full-precision matmuls on accelerators that default to TF32/bf16.
@@ -52,22 +47,14 @@ class CLIPTextConfig(DictConfig):
                 raise ValueError(f"CLIPTextConfig.{name}: must be a positive int, got {value!r}")
         if self.width % self.heads:
             raise ValueError(f"CLIPTextConfig.width: {self.width} must be divisible by heads = {self.heads}")
-        if not self.layer_norm_eps > 0:
-            raise ValueError(f"CLIPTextConfig.layer_norm_eps: must be > 0, got {self.layer_norm_eps}")
-        if self.matmul_precision not in _PRECISIONS:
-            raise ValueError(
-                f"CLIPTextConfig.matmul_precision: must be one of {sorted(_PRECISIONS)}, got {self.matmul_precision!r}"
-            )
-
-    @property
-    def precision(self):
-        return _PRECISIONS[self.matmul_precision]
-
+        if not isinstance(self.layer_norm_eps, float) or not 0 < self.layer_norm_eps < 1e-2:
+            raise ValueError(f"CLIPTextConfig.layer_norm_eps: must be a float in (0, 0.01), got {self.layer_norm_eps!r}")
+        if self.matmul_precision not in PRECISIONS:
+            raise ValueError(f"CLIPTextConfig.matmul_precision: must be one of {list(PRECISIONS)}, got "
+                             f"{self.matmul_precision!r}")
 
 
 VIT_B32 = CLIPTextConfig()
-# For tests: the same structure, small enough to build and compare in well under a second.
-TINY = CLIPTextConfig(vocab_size=300, context_length=16, width=64, heads=4, layers=2, embed_dim=32)
 
 
 def quick_gelu(x):
@@ -87,29 +74,21 @@ class MultiheadSelfAttention(nn.Module):
     cfg: CLIPTextConfig
 
     @nn.compact
-    def __call__(self, x_bnd, mask_nn):
+    def __call__(self, x_BND):
         cfg = self.cfg
-        head_width = cfg.width // cfg.heads
-        qkv_bnd = nn.Dense(3 * cfg.width, precision=cfg.precision, name="in_proj")(x_bnd)
-        q_bnd, k_bnd, v_bnd = jnp.split(qkv_bnd, 3, axis=-1)
-        split_heads = lambda t: t.reshape(t.shape[:-1] + (cfg.heads, head_width))
-        q_bnhk, k_bnhk, v_bnhk = split_heads(q_bnd), split_heads(k_bnd), split_heads(v_bnd)
-        logits_bhnn = jnp.einsum("bnhk,bmhk->bhnm", q_bnhk, k_bnhk, precision=cfg.precision) / np.sqrt(head_width)
-        logits_bhnn = jnp.where(mask_nn, logits_bhnn, -jnp.inf)
-        weights_bhnn = jax.nn.softmax(logits_bhnn, axis=-1)
-        out_bnhk = jnp.einsum("bhnm,bmhk->bnhk", weights_bhnn, v_bnhk, precision=cfg.precision)
-        out_bnd = out_bnhk.reshape(out_bnhk.shape[:-2] + (cfg.width,))
-        return nn.Dense(cfg.width, precision=cfg.precision, name="out_proj")(out_bnd)
+        split_heads = lambda y: y.reshape(y.shape[:-1] + (cfg.heads, cfg.width // cfg.heads))  # noqa: E731
+        query_BNHE, key_BNHE, value_BNHE = map(split_heads, jnp.split(nn.Dense(3 * cfg.width, name="in_proj")(x_BND), 3, -1))
+        out_BNHE = attend(query_BNHE, key_BNHE, value_BNHE, is_causal=True)
+        return nn.Dense(cfg.width, name="out_proj")(out_BNHE.reshape(x_BND.shape))
 
 
 class MLP(nn.Module):
     cfg: CLIPTextConfig
 
     @nn.compact
-    def __call__(self, x_bnd):
-        cfg = self.cfg
-        h_bnf = quick_gelu(nn.Dense(cfg.mlp_ratio * cfg.width, precision=cfg.precision, name="c_fc")(x_bnd))
-        return nn.Dense(cfg.width, precision=cfg.precision, name="c_proj")(h_bnf)
+    def __call__(self, x_BND):
+        hidden_BNF = quick_gelu(nn.Dense(self.cfg.mlp_ratio * self.cfg.width, name="c_fc")(x_BND))
+        return nn.Dense(self.cfg.width, name="c_proj")(hidden_BNF)
 
 
 class ResidualAttentionBlock(nn.Module):
@@ -118,123 +97,66 @@ class ResidualAttentionBlock(nn.Module):
     cfg: CLIPTextConfig
 
     @nn.compact
-    def __call__(self, x_bnd, mask_nn):
-        attention = MultiheadSelfAttention(self.cfg, name="attn")
-        x_bnd = x_bnd + attention(layer_norm(self.cfg, "ln_1")(x_bnd), mask_nn)
-        return x_bnd + MLP(self.cfg, name="mlp")(layer_norm(self.cfg, "ln_2")(x_bnd))
+    def __call__(self, x_BND):
+        x_BND = x_BND + MultiheadSelfAttention(self.cfg, name="attn")(layer_norm(self.cfg, "ln_1")(x_BND))
+        return x_BND + MLP(self.cfg, name="mlp")(layer_norm(self.cfg, "ln_2")(x_BND))
 
 
 class Transformer(nn.Module):
     cfg: CLIPTextConfig
 
     @nn.compact
-    def __call__(self, x_bnd, mask_nn):
+    def __call__(self, x_BND):
         for index in range(self.cfg.layers):
-            x_bnd = ResidualAttentionBlock(self.cfg, name=f"resblocks_{index}")(x_bnd, mask_nn)
-        return x_bnd
+            x_BND = ResidualAttentionBlock(self.cfg, name=f"resblocks_{index}")(x_BND)
+        return x_BND
 
 
 class CLIPTextTransformer(nn.Module):
-    """token ids [B, N] (N = context_length) -> caption features [B, E], float32."""
+    """token ids [B, N] (N <= context_length) -> caption features [B, C], float32."""
 
     cfg: CLIPTextConfig
 
     @nn.compact
-    def __call__(self, token_ids_bn):
+    def __call__(self, ids_BN):
         cfg = self.cfg
-        num_tokens = token_ids_bn.shape[-1]
         # Initialisers as OpenAI's initialize_parameters (std 0.02, 0.01, width^-0.5); converted weights replace them.
-        embedding = nn.Embed(
-            cfg.vocab_size, cfg.width, embedding_init=nn.initializers.normal(0.02), name="token_embedding"
-        )
-        x_bnd = embedding(token_ids_bn)
-        positional_nd = self.param(
-            "positional_embedding", nn.initializers.normal(0.01), (cfg.context_length, cfg.width)
-        )
-        x_bnd = x_bnd + positional_nd[:num_tokens]
-        causal_nn = jnp.tril(jnp.ones((num_tokens, num_tokens), dtype=bool))
-        x_bnd = Transformer(cfg, name="transformer")(x_bnd, causal_nn)
-        x_bnd = layer_norm(cfg, "ln_final")(x_bnd)
-        # <|endoftext|> is the largest id, so its position is the argmax (as OpenAI's encode_text takes it).
-        eot_b = jnp.argmax(token_ids_bn, axis=-1)
-        pooled_bd = jnp.take_along_axis(x_bnd, eot_b[:, None, None], axis=1)[:, 0]
-        projection_de = self.param(
-            "text_projection", nn.initializers.normal(cfg.width**-0.5), (cfg.width, cfg.embed_dim)
-        )
-        return jnp.dot(pooled_bd, projection_de, precision=cfg.precision)
+        x_BND = nn.Embed(cfg.vocab_size, cfg.width, embedding_init=nn.initializers.normal(0.02),
+                         name="token_embedding")(ids_BN)
+        positional_ND = self.param("positional_embedding", nn.initializers.normal(0.01), (cfg.context_length, cfg.width))
+        x_BND = layer_norm(cfg, "ln_final")(Transformer(cfg, name="transformer")(x_BND + positional_ND[:ids_BN.shape[1]]))
+        end_B = jnp.argmax(ids_BN, axis=-1)  # <|endoftext|> is the largest id
+        pooled_BD = jnp.take_along_axis(x_BND, end_B[:, None, None], axis=1)[:, 0]
+        projection_DC = self.param("text_projection", nn.initializers.normal(cfg.width**-0.5), (cfg.width, cfg.embed_dim))
+        return pooled_BD @ projection_DC
 
 
-@functools.partial(jax.jit, static_argnums=0)
-def init_params(cfg, key):
-    """Random parameters for `cfg` (tests, and the shapes a converter is checked against)."""
-    ids_bn = jnp.zeros((1, cfg.context_length), dtype=jnp.int32)
-    return CLIPTextTransformer(cfg).init(key, ids_bn)["params"]
+def init(key, cfg):
+    """Random variables {'params': ...} for `cfg`."""
+    return CLIPTextTransformer(cfg).init(key, jnp.zeros((1, cfg.context_length), jnp.int32))
 
 
-def param_shapes(cfg):
-    """jax.eval_shape of the parameters `cfg` implies: the target converters and restores validate against."""
-    return jax.eval_shape(init_params, cfg, jax.random.PRNGKey(0))
+def abstract(cfg):
+    """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
+    return jax.eval_shape(functools.partial(init, cfg=cfg), jax.random.key(0))
 
 
 @functools.partial(jax.jit, static_argnums=1)
-def _encode_text_bucket(params, cfg, token_ids_bn):
-    return CLIPTextTransformer(cfg).apply({"params": params}, token_ids_bn).astype(jnp.float32)
+def _encode(variables, cfg, ids_BN):
+    with jax.default_matmul_precision(cfg.matmul_precision):
+        return CLIPTextTransformer(cfg).apply(variables, ids_BN).astype(jnp.float32)
 
 
-CONTEXT_BUCKETS = (16, 32)  # shorter token lengths encode_text compiles for, below context_length
+def encode_text(variables, cfg, ids_BN: Int[Array, "B N"]) -> Float[Array, "B C"]:
+    """Caption features float32 [B, C] from token ids [B, context_length] (t2mjax.tokenizer.tokenize).
 
-
-def context_bucket(cfg, last_position):
-    """The shortest token length (a CONTEXT_BUCKETS entry, else context_length) holding `last_position`."""
-    for bucket in CONTEXT_BUCKETS:
-        if last_position < bucket < cfg.context_length:
-            return bucket
-    return cfg.context_length
-
-
-def batch_bucket(batch_size):
-    """The padded batch size `encode_text` compiles for: the next power of two, so few shapes are ever compiled."""
-    return 1 << max(0, int(batch_size) - 1).bit_length()
-
-
-def _check_token_ids(cfg, token_ids):
-    if token_ids.ndim != 2 or token_ids.shape[1] != cfg.context_length or token_ids.shape[0] < 1:
-        raise ValueError(f"token_ids: expected shape [B >= 1, {cfg.context_length}], got {tuple(token_ids.shape)}")
-    if not jnp.issubdtype(token_ids.dtype, jnp.integer):
-        raise ValueError(f"token_ids: expected an integer dtype, got {token_ids.dtype}")
-
-
-def _check_id_range(cfg, values):
-    low, high = int(values.min()), int(values.max())
-    if low < 0 or high >= cfg.vocab_size:
-        raise ValueError(
-            f"token_ids: values must lie in [0, vocab_size - 1] = [0, {cfg.vocab_size - 1}], got [{low}, {high}]"
-        )
-
-
-def encode_text(params, cfg, token_ids):
-    """Caption features float32 [B, E] from token ids [B, context_length] (e.g. t2mjax.tokenizer.tokenize).
-
-    The batch is zero-padded to `batch_bucket(B)` before the jitted forward and cut back after, so a new
-    caption or a batch size in an already seen bucket never recompiles. Rows are independent, so the padding
-    changes a row's result only by float rounding (~1e-6: the matmul blocking depends on the batch size).
-    Inside a caller's jit the ids are traced and their range cannot be checked; outside it, ids outside the
-    vocabulary are an error (an embedding lookup would clamp them silently).
+    The batch is padded to a power of two and the positions cut to the shortest context bucket that holds every
+    row's end-of-text token (the attention is causal and the feature is read there, so later positions cannot
+    change it): new captions and batch sizes inside a bucket never recompile. Padding changes a row only by
+    float rounding (~1e-6).
     """
-    if not hasattr(token_ids, "shape"):
-        token_ids = np.asarray(token_ids)
-    _check_token_ids(cfg, token_ids)
-    batch = token_ids.shape[0]
-    padding = batch_bucket(batch) - batch
-    try:
-        values_bn = np.asarray(token_ids)
-    except jax.errors.TracerArrayConversionError:
-        padded_bn = jnp.pad(token_ids.astype(jnp.int32), ((0, padding), (0, 0)))
-    else:
-        _check_id_range(cfg, values_bn)
-        # The attention is causal and the feature is read at <|endoftext|> (the largest id): the positions
-        # after every row's EOT cannot change any feature, so cut them to a short bucket (77 -> 16 tokens
-        # for a usual caption: about a fifth of the work).
-        length = context_bucket(cfg, int(np.max(np.argmax(values_bn, axis=-1))))
-        padded_bn = np.pad(values_bn[:, :length].astype(np.int32), ((0, padding), (0, 0)))
-    return _encode_text_bucket(params, cfg, padded_bn)[:batch]
+    ids_BN = np.asarray(ids_BN, np.int32)
+    batch = ids_BN.shape[0]
+    length = buckets.context_bucket(int(np.max(np.argmax(ids_BN, axis=-1))), cfg.context_length)
+    padded_BN = np.pad(ids_BN[:, :length], ((0, buckets.power_of_two(batch) - batch), (0, 0)))
+    return _encode(variables, cfg, padded_BN)[:batch]

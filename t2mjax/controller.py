@@ -2,51 +2,11 @@
 
 Axis letters: B batch, T frames, K waypoints (padded, with a mask), D width, H GRU width, S next-waypoint slots.
 
-Angle convention (the one in ../shared/docs/SYSTEM.md and t2mjax/angles.py): every angle here is a psi-convention
-path angle, psi = atan2(dz, dx), so psi = 0 points along +X and psi = pi/2 along +Z. head[t] is the integrated
-travel heading (not wrapped: it is continuous, a full turn ends at 2 pi); delta[t] is facing minus travel,
-wrapped to [-pi, pi). The character faces psi = head + delta; the 369 heading is angles.theta_target(head, delta).
-
-The published controller's code is not public; this is t2mjax's definition of it (SYSTEM.md, "Controller").
-Per frame t the controller sees
-- the state: root (x, z) / position_scale, t / max_frames, (cos head, sin head);
-- the caption feature through `caption_proj` (constant over the clip, so its share of the GRU's input gates is
-  computed once before the scan);
-- the next `num_next` not-yet-reached waypoints (frame > t, in frame order) through one linear projection
-  `next_proj`: per slot (forward, left, dt, required speed, valid), the offset to the waypoint expressed in the
-  current travel frame (rotated by -head, so that steering is a local function of the input), dt in seconds,
-  required speed = distance / max(dt, 1 frame) in units of speed_scale; empty slots are zeros;
-- a constraint memory of all not-yet-visited waypoints (valid and frame > t), read by a one-head attention
-  block `memory`: query from the GRU state, keys and values from tanh-embedded (forward, left, dt, required
-  speed) of each waypoint; with no such waypoint the read is zero.
-GRU input = [state_proj, next_proj, memory read, caption_proj] (this order; the caption rows last). The GRU cell
-follows torch.nn.GRUCell exactly (gate order r, z, n; b_hn inside the reset product):
-    r = sigmoid(x W_ir + b_ir + h W_hr + b_hr),  z = sigmoid(x W_iz + b_iz + h W_hz + b_hz)
-    n = tanh(x W_in + b_in + r * (h W_hn + b_hn)),  h' = (1 - z) * n + z * h
-Heads on h': tanh(head_hidden) -> head_out (3): speed = speed_scale * softplus(o0 + prior_speed) (m/frame, >= 0),
-turn = max_turn_rate * tanh(o1 + prior_turn) (rad/frame), delta = wrap(o2).
-The priors (pursuit_prior=True; zero otherwise) make the GRU a residual over pure pursuit of a lookahead
-waypoint: the first not-yet-visited waypoint that is at least pursuit_radius away or due in more than
-pursuit_skip_frames frames (a near waypoint due later is a stop: it is kept, so the prior waits there), else the
-last one. prior_speed =
-softplus^-1(required speed * max(cos bearing, 0.1) / speed_scale) (o0 = 0 walks at the speed that arrives on
-time, slower while turning; with no waypoint left it is softplus^-1(1e-3): stand); prior_turn = pursuit_gain *
-bearing * min(1, distance / pursuit_radius) (bearing = atan2(left, forward); faded out near the final target,
-so the prior never orbits a waypoint it has reached). Why: trained from scratch on a CPU for minutes, a plain GRU must first
-discover steering and timing; with the prior it starts there and learns the path shape, the facing and the
-stops.
-Integration: emit (P[t], head[t], delta[t]), then head[t+1] = head[t] + turn, P[t+1] = P[t] + speed *
-(cos head[t+1], sin head[t+1]).
-
-Initial state: P[0] = the frame-0 waypoint if there is one, else the explicit `start`, else (0, 0) (a frame-0
-waypoint and a different explicit start is an error). head[0] = `start_heading` if given, else the direction
-from P[0] to the first waypoint after frame 0 that is at least min_heading_distance away, else 0. It is derived,
-not learned: a sparse path's first waypoint is the best available guess of where the walk goes, and a wrong
-guess is corrected by the turn rate within a few frames.
-
-The scan runs a static number of steps (cfg.max_frames unless `num_steps` is given); T is traced, frames >= T
-are computed with the state held, so any T up to num_steps and any waypoint count up to the padded K run
-without recompiling.
+t2mjax's definition of the published controller (its code is not public): a closed-loop GRU over per-frame
+state, the next waypoints, an attention read of the not-yet-visited waypoints and the caption, with a
+pure-pursuit prior it corrects. docs/CONTROLLER.md specifies the inputs, the GRU, the heads, the prior, the
+integration and the initial state. Angles are psi-convention path angles (t2mjax/angles.py): head[t] is the
+integrated travel heading (continuous, not wrapped), delta[t] = facing - travel (wrapped).
 """
 
 import dataclasses
@@ -57,8 +17,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from flax import struct
+from jaxtyping import Array, Bool, Float
+
 from t2mjax import angles
+from t2mjax.attention import attend
 from t2mjax.config import DictConfig
+from t2mjax.numerics import safe_norm
 
 STATE_FEATURES = 5  # x, z, t, cos head, sin head
 WAYPOINT_FEATURES = 4  # forward, left, dt, required speed
@@ -116,13 +81,6 @@ class ControllerConfig(DictConfig):
 
 
 
-def tiny_config(**overrides):
-    """A small config for tests (same structure, a few thousand parameters)."""
-    fields = dict(caption_dim=16, hidden_dim=24, caption_embed_dim=8, state_embed_dim=8, next_embed_dim=12,
-                  memory_dim=8, memory_out_dim=8, head_hidden_dim=16, max_frames=64, max_waypoints=16)
-    fields.update(overrides)
-    return ControllerConfig(**fields)
-
 
 def _uniform(bound):
     return lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound, bound)
@@ -170,15 +128,13 @@ class WaypointMemory(nn.Module):
         self.value = nn.Dense(self.memory_dim)
         self.out = nn.Dense(self.out_dim)
 
-    def __call__(self, h, relative_BKF, open_BK):
-        embedded = jnp.tanh(self.embed(relative_BKF))
-        keys, values = self.key(embedded), self.value(embedded)
-        query = self.query(h)
-        scores = jnp.einsum("bd,bkd->bk", query, keys) / math.sqrt(self.memory_dim)
-        scores = jnp.where(open_BK, scores, -1e9)
-        weights = jax.nn.softmax(scores, axis=-1) * open_BK  # all closed: weights and read are zero
-        read = jnp.einsum("bk,bkd->bd", weights, values)
-        return self.out(read)
+    def __call__(self, h_BH, relative_BKF, open_BK):
+        embedded_BKM = jnp.tanh(self.embed(relative_BKF))
+        query_B11M = self.query(h_BH)[:, None, None, :]
+        keys_BK1M, values_BK1M = self.key(embedded_BKM)[:, :, None, :], self.value(embedded_BKM)[:, :, None, :]
+        read_BM = attend(query_B11M, keys_BK1M, values_BK1M, mask=open_BK[:, None, None, :])[:, 0, 0]
+        read_BM = jnp.where(jnp.any(open_BK, axis=-1, keepdims=True), read_BM, 0.0)  # nothing open: a zero read
+        return self.out(read_BM)
 
 
 class Controller(nn.Module):
@@ -251,7 +207,7 @@ def relative_features(cfg, waypoints_BK3, position_B2, head_B, frame):
     forward = offset[..., 0] * cos + offset[..., 1] * sin
     left = -offset[..., 0] * sin + offset[..., 1] * cos
     dt_frames = waypoints_BK3[..., 0] - frame
-    distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1) + 1e-12)
+    distance = safe_norm(offset)
     required = distance / jnp.maximum(dt_frames, 1.0) / cfg.speed_scale
     return jnp.stack([forward / cfg.position_scale, left / cfg.position_scale, dt_frames / cfg.fps, required], -1)
 
@@ -269,7 +225,7 @@ def pursuit_prior(cfg, relative_BKF, open_BK):
     if not cfg.pursuit_prior:
         zero = jnp.zeros(open_BK.shape[:1])
         return zero, zero
-    distance_BK = cfg.position_scale * jnp.sqrt(relative_BKF[..., 0] ** 2 + relative_BKF[..., 1] ** 2 + 1e-12)
+    distance_BK = cfg.position_scale * safe_norm(relative_BKF[..., :2])
     due_frames = relative_BKF[..., 2] * cfg.fps  # integer frames: compared with a half-frame margin
     far = open_BK & ((distance_BK >= cfg.pursuit_radius) | (due_frames > cfg.pursuit_skip_frames + 0.5))
     # Rows are in frame order: the first open waypoint that is beyond the radius or not due within
@@ -326,16 +282,16 @@ def initial_state(cfg, waypoints_BK3, mask_BK, start_B2=None, start_heading_B=No
     return start, angles.path_angle(target[:, 0], target[:, 1])
 
 
-def init_params(key, cfg):
-    """A fresh parameter tree {'params': ...}."""
+def init(key, cfg):
+    """Fresh variables {'params': ...}."""
     caption = jnp.zeros((1, cfg.caption_dim))
     waypoints, mask = jnp.zeros((1, 1, 3)), jnp.zeros((1, 1), bool)
     return Controller(cfg).init(key, caption, waypoints, mask)
 
 
-def param_shapes(cfg):
-    """jax.eval_shape of init_params: what converters and checkpoints are checked against."""
-    return jax.eval_shape(lambda key: init_params(key, cfg), jax.random.PRNGKey(0))
+def abstract(cfg):
+    """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
+    return jax.eval_shape(lambda key: init(key, cfg), jax.random.key(0))
 
 
 def num_parameters(params):
@@ -343,7 +299,7 @@ def num_parameters(params):
 
 
 def make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK):
-    """(sorted waypoints, mask, caption gates, step) for stepping one frame at a time; rollout_padded scans it."""
+    """(sorted waypoints, mask, caption gates, step) for stepping one frame at a time; rollout scans it."""
     model = Controller(cfg)
     waypoints, mask = sort_waypoints(jnp.asarray(waypoints_BK3, jnp.float32), jnp.asarray(mask_BK, bool))
     caption_gates = model.apply(params, jnp.asarray(caption_BC, jnp.float32), method=Controller.caption_gates)
@@ -364,17 +320,30 @@ def make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK):
     return waypoints, mask, step
 
 
-def rollout_padded(params, cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps=None, start_B2=None,
-                   start_heading_B=None, stop=None):
-    """The jittable rollout: [B, num_steps] outputs (frames >= T hold the state at T); no input checks.
+@struct.dataclass
+class Rollout:
+    """A rollout's per-frame outputs, [B, num_steps] each (P [B, num_steps, 2])."""
 
-    Returns a dict: P [B, N, 2], head [B, N], delta [B, N], speed [B, N], turn [B, N] (N = num_steps).
-    stop (optional, traced, >= T): frames from `stop` on are not computed at all (P and head hold the state,
-    delta, speed and turn are 0), so a rollout padded to a frame bucket costs only the steps it needs; a
-    frame-dependent lax.cond, not a select, so it stays a branch under vmap (stop must not be batched).
+    P: jax.Array  # root path (x, z)
+    head: jax.Array  # integrated travel heading (psi)
+    delta: jax.Array  # yaw offset: facing - travel
+    speed: jax.Array  # m/frame
+    turn: jax.Array  # rad/frame
+
+
+def rollout(variables, cfg, caption_BC: Float[Array, "B C"], waypoints_BK3: Float[Array, "B K 3"],
+            mask_BK: Bool[Array, "B K"], T, num_steps=None, start_B2=None, start_heading_B=None, stop=None) -> Rollout:
+    """The closed-loop rollout as one lax.scan of num_steps (default cfg.max_frames) steps.
+
+    T (may be traced, <= num_steps) is the clip length: frames >= T hold the state at T. start_B2 /
+    start_heading_B (optional) set P[0] and head[0] (a continuation's restart; a frame-0 waypoint wins for P[0]).
+    stop (optional, traced, >= T, not batched): frames from `stop` on are not computed at all (P and head hold,
+    delta, speed and turn are 0); a frame-dependent lax.cond, so a rollout padded to a frame bucket costs only
+    the steps it needs. Waypoint frames must be integers in [0, T - 1], one target per frame (the request layer
+    checks this: t2mjax/requests.py).
     """
     num_steps = cfg.max_frames if num_steps is None else num_steps
-    waypoints, mask, step = make_step_fn(params, cfg, caption_BC, waypoints_BK3, mask_BK)
+    waypoints, mask, step = make_step_fn(variables, cfg, caption_BC, waypoints_BK3, mask_BK)
     position, head = initial_state(cfg, waypoints, mask, start_B2, start_heading_B)
     h = jnp.zeros((waypoints.shape[0], cfg.hidden_dim), jnp.float32)
 
@@ -389,74 +358,4 @@ def rollout_padded(params, cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps
         return jax.lax.cond(frame < stop, lambda c: step(c, frame, T), held, carry)
 
     _, outputs = jax.lax.scan(scan_step, (h, position, head), jnp.arange(num_steps))
-    position, head, delta, speed, turn = (jnp.moveaxis(x, 0, 1) for x in outputs)
-    return {"P": position, "head": head, "delta": delta, "speed": speed, "turn": turn}
-
-
-_rollout_jit = jax.jit(rollout_padded, static_argnames=("cfg", "num_steps"))
-
-
-def validate_inputs(cfg, caption_BC, waypoints_BK3, mask_BK, T, num_steps=None, start_B2=None,
-                    start_heading_B=None):
-    """Check concrete inputs; raise ValueError naming the field and the rule. Returns numpy arrays."""
-    num_steps = cfg.max_frames if num_steps is None else num_steps
-    if isinstance(num_steps, bool) or not isinstance(num_steps, (int, np.integer)) or not 1 <= num_steps <= cfg.max_frames:
-        raise ValueError(f"num_steps: must be an integer in [1, max_frames] = [1, {cfg.max_frames}], got {num_steps!r}")
-    if isinstance(T, bool) or not isinstance(T, (int, np.integer)) or not 1 <= T <= num_steps:
-        raise ValueError(f"T: must be an integer in [1, {num_steps}] (num_steps; max_frames = {cfg.max_frames}), got {T!r}")
-    caption = np.asarray(caption_BC, np.float32)
-    waypoints = np.asarray(waypoints_BK3, np.float32)
-    mask = np.asarray(mask_BK)
-    if caption.ndim != 2 or caption.shape[1] != cfg.caption_dim:
-        raise ValueError(f"caption_feat: expected shape [B, {cfg.caption_dim}], got {caption.shape}")
-    batch = caption.shape[0]
-    if waypoints.ndim != 3 or waypoints.shape[0] != batch or waypoints.shape[2] != 3:
-        raise ValueError(f"waypoints: expected shape [B={batch}, K, 3] rows (frame, x, z), got {waypoints.shape}")
-    if mask.shape != waypoints.shape[:2] or mask.dtype != bool:
-        raise ValueError(f"mask: expected a bool array of shape {waypoints.shape[:2]}, got {mask.dtype} {mask.shape}")
-    if waypoints.shape[1] > cfg.max_waypoints:
-        raise ValueError(f"waypoints: K = {waypoints.shape[1]} is above the padded maximum max_waypoints = {cfg.max_waypoints}")
-    if not np.all(np.isfinite(caption)):
-        raise ValueError("caption_feat: contains NaN or inf")
-    for b, k in zip(*np.nonzero(mask & ~np.all(np.isfinite(waypoints), axis=-1))):
-        raise ValueError(f"waypoints[{b}, {k}]: contains NaN or inf ({waypoints[b, k].tolist()})")
-    frames = waypoints[..., 0]
-    for b, k in zip(*np.nonzero(mask & (frames != np.round(frames)))):
-        raise ValueError(f"waypoints[{b}, {k}]: frame {frames[b, k]} is not an integer")
-    for b, k in zip(*np.nonzero(mask & ((frames < 0) | (frames > T - 1)))):
-        raise ValueError(f"waypoints[{b}, {k}]: frame {int(frames[b, k])} is outside [0, T-1] = [0, {T - 1}]")
-    for b in range(batch):
-        seen = {}
-        for k in np.nonzero(mask[b])[0]:
-            frame, target = int(frames[b, k]), tuple(waypoints[b, k, 1:].tolist())
-            if frame in seen and seen[frame] != target:
-                raise ValueError(f"waypoints[{b}]: frame {frame} appears twice with different targets "
-                                 f"{seen[frame]} and {target}")
-            seen[frame] = target
-    for name, value, shape in (("start", start_B2, (batch, 2)), ("start_heading", start_heading_B, (batch,))):
-        if value is None:
-            continue
-        value = np.asarray(value, np.float32)
-        if value.shape != shape or not np.all(np.isfinite(value)):
-            raise ValueError(f"{name}: expected finite values of shape {shape}, got {value.shape}")
-    if start_B2 is not None:
-        start = np.asarray(start_B2, np.float32)
-        at_zero = mask & (frames == 0)
-        for b, k in zip(*np.nonzero(at_zero)):
-            if not np.allclose(waypoints[b, k, 1:], start[b], atol=1e-6):
-                raise ValueError(f"start[{b}]: {start[b].tolist()} differs from the frame-0 waypoint "
-                                 f"{waypoints[b, k, 1:].tolist()}; give one or the other")
-    return caption, waypoints, mask
-
-
-def rollout(params, cfg, caption_feat, waypoints, mask, T, num_steps=None, start=None, start_heading=None):
-    """(P [B, T, 2], head [B, T], delta [B, T]) for a batch of captions [B, 512] and waypoints [B, K, 3] + mask [B, K].
-
-    Validates on concrete inputs, then runs one jitted scan of num_steps (default cfg.max_frames) steps; calls
-    that differ only in T (<= num_steps), the waypoints or their count reuse the compiled scan.
-    """
-    caption, waypoints, mask = validate_inputs(cfg, caption_feat, waypoints, mask, T, num_steps, start, start_heading)
-    out = _rollout_jit(params, cfg, caption, waypoints, mask, jnp.int32(T), num_steps,
-                       None if start is None else jnp.asarray(start, jnp.float32),
-                       None if start_heading is None else jnp.asarray(start_heading, jnp.float32))
-    return out["P"][:, :T], out["head"][:, :T], out["delta"][:, :T]
+    return Rollout(*(jnp.moveaxis(x, 0, 1) for x in outputs))

@@ -18,26 +18,13 @@ mean and its gradient stay finite.
 import jax.numpy as jnp
 
 from t2mjax import angles, motion, skeleton
+from t2mjax.numerics import masked_mean, safe_norm
 
 ACCURACY_RADIUS = 0.10  # m, "Acc <= 10 cm"
 TOE_FLOOR_HEIGHT = 0.05  # m
 SKATE_SPEED = 0.2  # m/s
 CONTACT_THRESHOLD = 0.5
 STUCK_LIVELINESS = 5.0  # mm/frame
-
-
-def _safe_norm(vectors):
-    """|v| over the last axis with a zero (not NaN) gradient at v = 0."""
-    squared = jnp.sum(vectors * vectors, axis=-1)
-    positive = squared > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, squared, 1.0)), 0.0)
-
-
-def _masked_mean(values, mask, axis):
-    mask = mask.astype(values.dtype)
-    total = jnp.sum(values * mask, axis=axis)
-    count = jnp.sum(mask, axis=axis)
-    return jnp.where(count > 0, total / jnp.maximum(count, 1.0), 0.0)
 
 
 # ---------------------------------------------------------------- path following
@@ -50,7 +37,7 @@ def path_errors(path_xz, waypoints):
     """
     frames = jnp.clip(waypoints[..., 0].astype(jnp.int32), 0, path_xz.shape[-2] - 1)
     at_frames = jnp.take_along_axis(path_xz, frames[..., None], axis=-2)
-    return _safe_norm(at_frames - waypoints[..., 1:3])
+    return safe_norm(at_frames - waypoints[..., 1:3])
 
 
 def root_errors(joints, waypoints):
@@ -61,12 +48,12 @@ def root_errors(joints, waypoints):
 
 def root_error_2d(joints, waypoints, mask):
     """2D root error (m) [...]: mean over constrained frames of |pelvis(x, z) - target(x, z)|."""
-    return _masked_mean(root_errors(joints, waypoints), mask, axis=-1)
+    return masked_mean(root_errors(joints, waypoints), mask, axis=-1)
 
 
 def root_accuracy(joints, waypoints, mask, radius=ACCURACY_RADIUS):
     """Fraction [...] of constrained frames with the pelvis within `radius` (m) of the target."""
-    return _masked_mean((root_errors(joints, waypoints) <= radius).astype(joints.dtype), mask, axis=-1)
+    return masked_mean((root_errors(joints, waypoints) <= radius).astype(joints.dtype), mask, axis=-1)
 
 
 def root_error_summary(clip_errors):
@@ -89,7 +76,7 @@ def root_error_summary(clip_errors):
 
 def waypoint_error(path_xz, waypoints, mask):
     """Controller waypoint error (m) [...]: mean distance of the rollout path [..., T, 2] at waypoint frames."""
-    return _masked_mean(path_errors(path_xz, waypoints), mask, axis=-1)
+    return masked_mean(path_errors(path_xz, waypoints), mask, axis=-1)
 
 
 # ---------------------------------------------------------------- feet
@@ -97,20 +84,20 @@ def waypoint_error(path_xz, waypoints, mask):
 
 def _speeds(joints, joint_indices, fps):
     """Per-frame speed (m/s) [..., T, len(joint_indices)], velocity as in the 369 (last frame copied)."""
-    return _safe_norm(motion.joint_velocities(joints, fps)[..., joint_indices, :])
+    return safe_norm(motion.joint_velocities(joints, fps)[..., joint_indices, :])
 
 
 def foot_skate(joints, predicted_contacts, fps=30.0):
     """Kimodo "Skate" (m/s; tables print cm/s) [...]: mean speed of the 4 foot joints over the frames
     where the model predicts contact (channel > 0.5), each (frame, foot joint) pair counted once."""
     in_contact = predicted_contacts > CONTACT_THRESHOLD
-    return _masked_mean(_speeds(joints, skeleton.FOOT_JOINTS, fps), in_contact, axis=(-2, -1))
+    return masked_mean(_speeds(joints, skeleton.FOOT_JOINTS, fps), in_contact, axis=(-2, -1))
 
 
 def foot_skate_from_height(joints, fps=30.0, height=TOE_FLOOR_HEIGHT):
     """Mean toe speed (m/s) [...] over the frames where that toe is below `height` (m)."""
     on_floor = joints[..., skeleton.TOE_JOINTS, 1] < height
-    return _masked_mean(_speeds(joints, skeleton.TOE_JOINTS, fps), on_floor, axis=(-2, -1))
+    return masked_mean(_speeds(joints, skeleton.TOE_JOINTS, fps), on_floor, axis=(-2, -1))
 
 
 def skate_ratio(joints, fps=30.0, height=TOE_FLOOR_HEIGHT, speed=SKATE_SPEED):
@@ -118,8 +105,8 @@ def skate_ratio(joints, fps=30.0, height=TOE_FLOOR_HEIGHT, speed=SKATE_SPEED):
     fps x |p[t+1] - p[t]| exceeds `speed` (m/s). Over the T-1 steps, both toes."""
     toes = joints[..., skeleton.TOE_JOINTS, :]
     on_floor = (toes[..., :-1, :, 1] < height) & (toes[..., 1:, :, 1] < height)
-    step_speed = _safe_norm(toes[..., 1:, :, :] - toes[..., :-1, :, :]) * fps
-    return _masked_mean((step_speed > speed).astype(joints.dtype), on_floor, axis=(-2, -1))
+    step_speed = safe_norm(toes[..., 1:, :, :] - toes[..., :-1, :, :]) * fps
+    return masked_mean((step_speed > speed).astype(joints.dtype), on_floor, axis=(-2, -1))
 
 
 def contact_consistency(joints, predicted_contacts, fps=30.0):
@@ -157,7 +144,7 @@ def body_liveliness(joints):
         raise ValueError(f"joints: liveliness needs at least 2 frames, got shape {joints.shape}")
     relative = joints - joints[..., skeleton.PELVIS : skeleton.PELVIS + 1, :]
     others = [j for j in range(skeleton.NUM_JOINTS) if j != skeleton.PELVIS]
-    steps = _safe_norm(relative[..., 1:, others, :] - relative[..., :-1, others, :])
+    steps = safe_norm(relative[..., 1:, others, :] - relative[..., :-1, others, :])
     return 1000.0 * jnp.mean(steps, axis=(-2, -1))
 
 

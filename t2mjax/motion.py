@@ -16,7 +16,7 @@ import enum
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import skeleton, smoothing
+from t2mjax import angles, skeleton, smoothing
 
 NUM_FEATURES = 369
 J = skeleton.NUM_JOINTS
@@ -252,16 +252,6 @@ def denormalise(features, mean, std):
     return features * std + mean
 
 
-def check_stats(mean, std):
-    """Validate loaded Mean.npy / Std.npy: same 1-D shape (369 or 310), finite, std > 0."""
-    mean, std = np.asarray(mean), np.asarray(std)
-    if mean.ndim != 1 or mean.shape != std.shape:
-        raise ValueError(f"mean, std: expected equal 1-D shapes, got {mean.shape} and {std.shape}")
-    for name, stat in (("mean", mean), ("std", std)):
-        if not np.all(np.isfinite(stat)):
-            raise ValueError(f"{name}: entries must be finite; {np.flatnonzero(~np.isfinite(stat))[:10]} are not")
-    if np.any(std <= 0):
-        raise ValueError(f"std: entries must be > 0; dims {np.flatnonzero(std <= 0)[:10]} are not")
 
 
 def check_active_dims(active_dims):
@@ -314,7 +304,7 @@ class RootMode(str, enum.Enum):
     'delta': dims 0:5 as per-frame changes, every other dim unchanged. Frame 0 holds the absolute values.
     For t >= 1: dims 0 and 2 hold the world-frame displacement of the smoothed root, x[t] - x[t-1] and
     z[t] - z[t-1] (m per frame, not m/s); dim 1 keeps the absolute root height y[t]; dims 3:5 hold
-    (cos d, sin d) with d = θ[t] − θ[t-1] the heading change, wrapped to (−π, π].
+    (cos d, sin d) with d = θ[t] − θ[t-1] the heading change, wrapped to [−π, π) (angles.wrap_angle).
     """
 
     ABSOLUTE = "absolute"
@@ -359,10 +349,6 @@ def detect_root_mode(std, active_dims=None):
     return mode, reason
 
 
-def _wrap_angle(angle):
-    return jnp.arctan2(jnp.sin(angle), jnp.cos(angle))
-
-
 def from_absolute(features, mode):
     """Absolute-layout features -> the layout of `mode` (identity for 'absolute')."""
     mode = RootMode(mode)
@@ -373,7 +359,7 @@ def from_absolute(features, mode):
     ground = features[..., (_ROOT_X, _ROOT_Z)]
     ground_delta = jnp.concatenate([ground[..., :1, :], ground[..., 1:, :] - ground[..., :-1, :]], axis=-2)
     theta = heading_angle(features)
-    turn = jnp.concatenate([theta[..., :1], _wrap_angle(theta[..., 1:] - theta[..., :-1])], axis=-1)
+    turn = jnp.concatenate([theta[..., :1], angles.wrap_angle(theta[..., 1:] - theta[..., :-1])], axis=-1)
     features = features.at[..., _ROOT_X].set(ground_delta[..., 0]).at[..., _ROOT_Z].set(ground_delta[..., 1])
     return features.at[..., HEADING].set(jnp.stack([jnp.cos(turn), jnp.sin(turn)], axis=-1))
 

@@ -1,20 +1,10 @@
 """Autoregressive token sampling as pure `lax.while_loop`s (steps inside sliding windows), apart from any model.
 
-Axes: B batch, V output classes (codes + END), P context tokens given up front, W window tokens,
+Axis letters: B batch, V output classes (codes + END), P context tokens given up front, W window tokens,
 M max_tokens (the fixed output buffer).
 
-The loop sees the model through two functions:
-- step_fn(token_B, cache, position) -> (logits_BV, cache): decode one token at absolute `position`;
-- refill_fn(context_BW, cache) -> (logits_BV, cache): rebuild the cache from the condition plus these
-  W tokens at positions 1..W (the sliding window), returning the logits after the last one.
-All rows advance in lockstep (one shared position); a row that produced END, or reached its own token limit
-(`limits_B`, traced, at most M), keeps being decoded, but its outputs are PAD and it no longer counts. The loop
-stops when every row is done or M tokens exist, so a batch whose rows need fewer than M tokens costs only the
-longest row's steps, with no recompilation.
-
-What END means: END ends its row, in the first block and in every later window alike, unless
-`min_tokens` still forbids it (END's logit is masked to -inf while fewer than min_tokens tokens exist).
-The published engine keeps the body going until a length is reached: that is min_tokens = max_tokens.
+The model is seen through step_fn(token_B, cache, position) and refill_fn(context_BW, cache), each returning
+(logits_BV, cache); docs/PIPELINE.md ("The sampler") states what END, the per-row limits and the window mean.
 """
 
 import dataclasses
@@ -22,6 +12,7 @@ from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +78,18 @@ def choose_tokens(logits_BV, key, options, num_tokens, end_id):
     return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
 
 
+@struct.dataclass
+class SamplerState:
+    """What travels through the loops: the token buffer (context then new tokens), the cache and per-row status."""
+
+    num_tokens: jax.Array  # [] tokens drawn so far
+    context_len: jax.Array  # [] positions after the condition that the cache holds
+    cache: object
+    history: jax.Array  # [B, P + M] the given context, then the drawn tokens (PAD where done)
+    done: jax.Array  # [B] bool
+    lengths: jax.Array  # [B] tokens before END (or the row's limit)
+
+
 def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id,
                 limits_B=None):
     """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
@@ -117,31 +120,25 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     limits_B = jnp.clip(jnp.asarray(limits_B, jnp.int32), 0, max_tokens)
 
     def draw(state, logits_BV):
-        """The state after drawing token number state["num_tokens"] (key fold_in(key, n)) for every row. A row
-        that draws END, or reaches its limit, is done: its later draws are stored as PAD, its length is fixed."""
-        num_tokens = state["num_tokens"]
+        """The state after drawing token number state.num_tokens (key fold_in(key, n)) for every row. A row that
+        draws END, or reaches its limit, is done: its later draws are stored as PAD, its length is fixed."""
+        num_tokens = state.num_tokens
         token_B = choose_tokens(logits_BV, jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
-        ends_now_B = ~state["done"] & (token_B == end_id)
-        done_B = state["done"] | ends_now_B
+        ends_now_B = ~state.done & (token_B == end_id)
+        done_B = state.done | ends_now_B
         token_B = jnp.where(done_B, pad_id, token_B)
-        history_BH = jax.lax.dynamic_update_slice(state["history"], token_B[:, None], (0, num_context + num_tokens))
-        lengths_B = jnp.where(ends_now_B, num_tokens, state["lengths"])
+        history_BH = jax.lax.dynamic_update_slice(state.history, token_B[:, None], (0, num_context + num_tokens))
+        lengths_B = jnp.where(ends_now_B, num_tokens, state.lengths)
         num_tokens = num_tokens + 1
-        done_B = done_B | (num_tokens >= limits_B)
-        return dict(state, num_tokens=num_tokens, history=history_BH, done=done_B, lengths=lengths_B)
+        return state.replace(num_tokens=num_tokens, history=history_BH, done=done_B | (num_tokens >= limits_B),
+                             lengths=lengths_B)
 
-    state = draw(dict(
-        num_tokens=jnp.int32(0),
-        context_len=jnp.int32(num_context),
-        cache=cache,
-        history=history_BH,
-        done=limits_B <= 0,
-        lengths=limits_B,
-    ), logits_BV)
-    state["num_tokens"] = jnp.where(jnp.all(limits_B <= 0), 0, state["num_tokens"])  # nothing was wanted
+    state = draw(SamplerState(num_tokens=jnp.int32(0), context_len=jnp.int32(num_context), cache=cache,
+                              history=history_BH, done=limits_B <= 0, lengths=limits_B), logits_BV)
+    state = state.replace(num_tokens=jnp.where(jnp.all(limits_B <= 0), 0, state.num_tokens))  # nothing was wanted
 
     def finished(state):
-        return (state["num_tokens"] >= max_tokens) | jnp.all(state["done"])
+        return (state.num_tokens >= max_tokens) | jnp.all(state.done)
 
     # Two loops so that no branch ever carries the cache: XLA:CPU copies every cache array into and out of
     # a lax.cond/switch branch (64 copies of each layer's keys and values per step when the step sat in a
@@ -149,22 +146,20 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     # the sliding window once per window, the only place a branch (identity or refill) remains.
     def feed_while_it_fits(state):
         def fits(state):
-            return ~finished(state) & (state["context_len"] < max_context)
+            return ~finished(state) & (state.context_len < max_context)
 
         def step(state):
-            last_B = jax.lax.dynamic_slice_in_dim(state["history"], num_context + state["num_tokens"] - 1, 1, axis=1)
-            logits_BV, cache = step_fn(last_B[:, 0], state["cache"], state["context_len"] + 1)
-            state = dict(state, cache=cache, context_len=state["context_len"] + 1)
-            return draw(state, logits_BV)
+            last_B = jax.lax.dynamic_slice_in_dim(state.history, num_context + state.num_tokens - 1, 1, axis=1)
+            logits_BV, cache = step_fn(last_B[:, 0], state.cache, state.context_len + 1)
+            return draw(state.replace(cache=cache, context_len=state.context_len + 1), logits_BV)
 
         return jax.lax.while_loop(fits, step, state)
 
     def slide(state):
-        start = num_context + state["num_tokens"] - window
-        context_BW = jax.lax.dynamic_slice(state["history"], (0, start), (batch, window))
-        logits_BV, cache = refill_fn(context_BW, state["cache"])
-        state = dict(state, cache=cache, context_len=jnp.int32(window))
-        return draw(state, logits_BV)
+        start = num_context + state.num_tokens - window
+        context_BW = jax.lax.dynamic_slice(state.history, (0, start), (batch, window))
+        logits_BV, cache = refill_fn(context_BW, state.cache)
+        return draw(state.replace(cache=cache, context_len=jnp.int32(window)), logits_BV)
 
     def window_round(state):
         state = feed_while_it_fits(state)
@@ -173,5 +168,4 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
         return jax.lax.cond(finished(state), lambda s: s, slide, state)
 
     final = jax.lax.while_loop(lambda s: ~finished(s), window_round, state)
-    output = SampleOutput(final["history"][:, num_context:], final["lengths"], final["num_tokens"])
-    return output, final["cache"]
+    return SampleOutput(final.history[:, num_context:], final.lengths, final.num_tokens), final.cache

@@ -1,25 +1,19 @@
 """T2M-GPT's VQ-VAE (HumanVQVAE / VQVAE_251): a 1-D conv encoder, a quantizer and a conv decoder.
 
-Axis letters: B batch, T frames, N tokens (T = 4 N with down_t = 2), C feature width (input_width: 263, or
-310 for the released body), W conv width, D code width (code_dim), K codes (nb_code).
+Axis letters: B batch, T frames (T = 4 N with down_t = 2), N tokens, C feature width (input_width: 263, or 310
+for the released body), W conv width, D code width (code_dim), V codes (nb_code).
 
 Everything works on [B, T, C]; torch's Conv1d runs on [B, C, T], which only the converter has to know.
-Variables mirror the torch state dict (T2M_GPT_SPEC.md sections 1.2 and 1.5): torch `encoder.model.2.1.model.0.conv1`
-is `params/encoder/model_2/layers_1/model_0/conv1` (a Sequential's `model.i` is `model_i`, a nested
-Sequential's bare index `i` is `layers_i`). The ema_reset codebook is a buffer in torch and lives in the
-non-gradient collection 'vq_stats' (`vq_stats/codebook`); while training that collection also carries
-`code_sum` and `code_count` (see vq_quantizer.py). The orig quantizer's table is `params/quantizer/embedding`.
-
-Decoding clips of many lengths: `decode_padded` runs at a bucketed token count and masks every activation
-past each clip's end to zero before the next convolution, which is exactly the zero padding torch applies
-at a clip's true end. Padded decoding therefore equals unpadded decoding of each clip (to float
-reassociation, ~1e-6), not only away from the boundary.
+Variables mirror the torch state dict (T2M_GPT_SPEC.md 1.2, 1.5): torch `encoder.model.2.1.model.0.conv1` is
+`params/encoder/model_2/layers_1/model_0/conv1`. The ema_reset codebook is a buffer in torch and lives in the
+non-gradient collection 'vq_stats' (with `code_sum` and `code_count` while training; vq_quantizer.py).
+`decode_padded` decodes clips of many lengths at one bucketed token count, masking every activation past each
+clip's end to zero before the next convolution: exactly torch's zero padding at a clip's true end, so padded
+decoding equals unpadded decoding of each clip (to float reassociation, ~1e-6).
 """
 
 import dataclasses
-import json
 import math
-import os
 from typing import NamedTuple
 
 import flax.linen as nn
@@ -27,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import vq_quantizer
+from t2mjax import buckets, vq_quantizer
 from t2mjax.config import DictConfig
 from t2mjax.vq_quantizer import QUANTIZERS
 
@@ -36,9 +30,6 @@ ACTIVATIONS = {
     "silu": nn.silu,
     "gelu": lambda x: nn.gelu(x, approximate=False),  # torch nn.GELU() is the exact erf form
 }
-# The converter writes these two names into its output directory; `load_converted` reads them back.
-TREE_NAME = "tree"
-CONFIG_NAME = "config.json"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -275,7 +266,7 @@ def init(key, cfg):
     return {"params": params, "vq_stats": {"codebook": jnp.zeros((cfg.nb_code, cfg.code_dim), jnp.float32)}}
 
 
-def abstract_variables(cfg):
+def abstract(cfg):
     """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
     return jax.eval_shape(lambda key: init(key, cfg), jax.random.key(0))
 
@@ -295,36 +286,14 @@ def codebook(variables, cfg):
     return variables["vq_stats"]["codebook"]
 
 
-def _is_concrete(x):
-    return not isinstance(x, jax.core.Tracer)
 
 
-def _check_motion(x_BTC, cfg):
-    if x_BTC.ndim != 3 or x_BTC.shape[-1] != cfg.input_width:
-        raise ValueError(f"x: expected shape [B, T, {cfg.input_width}], got {tuple(x_BTC.shape)}")
-    if x_BTC.shape[1] < cfg.frames_per_token:
-        raise ValueError(f"x: T = {x_BTC.shape[1]} frames is shorter than one token ({cfg.frames_per_token} frames)")
 
 
-def _check_ids(ids_BN, cfg, valid_BN=None):
-    if ids_BN.ndim != 2:
-        raise ValueError(f"ids: expected shape [B, N], got {tuple(ids_BN.shape)}")
-    if ids_BN.shape[1] < 1:
-        raise ValueError("ids: need at least one token per row, got N = 0")
-    if not jnp.issubdtype(ids_BN.dtype, jnp.integer):
-        raise ValueError(f"ids: must be integers, got dtype {ids_BN.dtype}")
-    if _is_concrete(ids_BN) and (valid_BN is None or _is_concrete(valid_BN)):
-        values = np.asarray(ids_BN) if valid_BN is None else np.asarray(ids_BN)[np.asarray(valid_BN)]
-        if values.size and (values.min() < 0 or values.max() >= cfg.nb_code):
-            raise ValueError(
-                f"ids: values must be in [0, nb_code - 1] = [0, {cfg.nb_code - 1}], got range "
-                f"[{values.min()}, {values.max()}] (END/PAD ids are the GPT's, not codes)"
-            )
 
 
 def encode_latents(variables, cfg, x_BTC):
     """Encoder output before quantization [B, T // 4, D]."""
-    _check_motion(x_BTC, cfg)
     return Encoder(cfg).apply({"params": variables["params"]["encoder"]}, x_BTC)
 
 
@@ -337,53 +306,32 @@ def encode(variables, cfg, x_BTC):
 
 
 def decode(variables, cfg, ids_BN):
-    """Token ids [B, N] -> normalised features [B, 4 N, C]. Compiles once per N; see `decode_padded`."""
-    _check_ids(ids_BN, cfg)
+    """Token ids [B, N] (codes in [0, nb_code)) -> normalised features [B, 4 N, C]. Compiles once per N."""
     z_BND = vq_quantizer.lookup(codebook(variables, cfg), ids_BN)
     return Decoder(cfg).apply({"params": variables["params"]["decoder"]}, z_BND)
 
 
 def decode_padded(variables, cfg, ids_BN, lengths_B):
-    """Clips of different token counts in one padded batch: ids [B, Nmax] with row b valid up to lengths[b].
+    """Clips of different token counts in one padded batch: ids [B, N] with row b valid up to lengths_B[b].
 
-    Returns [B, 4 Nmax, C]; row b's first 4 lengths[b] frames equal `decode` of its first lengths[b] ids and
-    the rest are zero (a row of length 0, a GPT that ended at once, is all zero). Ids past a row's length are
-    ignored (any value). Pad Nmax to a bucket
-    (`bucket_tokens`, `pad_token_rows`) so one compilation serves every count up to it.
+    Returns [B, 4 N, C]; row b's first 4 lengths_B[b] frames equal `decode` of its first lengths_B[b] ids and
+    the rest are zero (a row of length 0 is all zero). Ids past a row's length are ignored (any value).
     """
-    if ids_BN.ndim != 2:
-        raise ValueError(f"ids: expected shape [B, Nmax], got {tuple(ids_BN.shape)}")
-    lengths_B = jnp.asarray(lengths_B)
-    batch, max_tokens = ids_BN.shape
-    if lengths_B.shape != (batch,):
-        raise ValueError(f"lengths: expected shape [B] = [{batch}] to match ids {tuple(ids_BN.shape)}, got {lengths_B.shape}")
-    valid_BN = jnp.arange(max_tokens)[None, :] < lengths_B[:, None]
-    if _is_concrete(lengths_B):
-        low, high = int(np.min(lengths_B)), int(np.max(lengths_B))
-        if low < 0 or high > max_tokens:
-            raise ValueError(f"lengths: each must be in [0, Nmax] = [0, {max_tokens}], got range [{low}, {high}]")
-    _check_ids(ids_BN, cfg, valid_BN)
+    valid_BN = jnp.arange(ids_BN.shape[1])[None, :] < lengths_B[:, None]
     z_BND = vq_quantizer.lookup(codebook(variables, cfg), jnp.where(valid_BN, ids_BN, 0))
     return Decoder(cfg).apply({"params": variables["params"]["decoder"]}, z_BND, valid_BN)
 
 
-def bucket_tokens(num_tokens, multiple=16):
-    """The padded token count for `num_tokens`: the next multiple of `multiple` (50 -> 64 with 16)."""
-    if num_tokens < 1 or multiple < 1:
-        raise ValueError(f"num_tokens, multiple: must be >= 1, got {num_tokens}, {multiple}")
-    return -(-num_tokens // multiple) * multiple
-
-
-def pad_token_rows(rows, multiple=16, max_tokens=None):
+def pad_token_rows(rows, max_tokens=None):
     """Id sequences of any lengths -> (ids [B, Nmax] int32, lengths [B] int32) for `decode_padded`.
 
-    Nmax is `max_tokens` if given, else the bucket of the longest row. Padding ids are 0 (ignored); an empty
+    Nmax is `max_tokens` if given, else the token bucket of the longest row (t2mjax.buckets). Padding ids are 0 (ignored); an empty
     row is allowed and decodes to no frames.
     """
     if len(rows) == 0:
         raise ValueError("rows: need at least one row")
     lengths = np.array([len(row) for row in rows], np.int32)
-    width = bucket_tokens(max(1, int(lengths.max())), multiple) if max_tokens is None else max_tokens
+    width = buckets.token_bucket(int(lengths.max())) if max_tokens is None else max_tokens
     if lengths.max() > width:
         raise ValueError(f"max_tokens: {width} is shorter than the longest row ({lengths.max()} tokens)")
     ids = np.zeros((len(rows), width), np.int32)
@@ -455,20 +403,3 @@ def forward_train(variables, cfg, x_BTC, key):
         variables["vq_stats"], out.latents_BND.reshape(-1, cfg.code_dim), out.ids_BN.reshape(-1), cfg.mu, key
     )
     return out, {**variables, "vq_stats": stats}
-
-
-def load_converted(directory):
-    """(variables, VQConfig) from a converter output directory (convert/vq.py); needs no torch.
-
-    The stored tree is checked leaf by leaf against the config's `abstract_variables` before restoring.
-    """
-    from t2mjax import checkpoint
-
-    config_path = os.path.join(directory, CONFIG_NAME)
-    if not os.path.isfile(config_path):
-        raise FileNotFoundError(f"{directory}: no {CONFIG_NAME} (not a converted VQ-VAE directory)")
-    with open(config_path) as handle:
-        meta = json.load(handle)
-    cfg = VQConfig.from_dict(meta["config"])
-    variables = checkpoint.restore_tree(os.path.join(directory, TREE_NAME), abstract_variables(cfg), f"{directory} (vq)")
-    return variables, cfg

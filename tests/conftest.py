@@ -27,3 +27,14 @@ def tiny_bundle(tmp_path_factory):
     from tests.synthetic_assets import session_bundle  # torch and transformers: only for the tests that need it
 
     return session_bundle(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def single_torch_thread():
+    """The reference's small forwards run far faster on one thread, above all on a shared 2-core machine."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

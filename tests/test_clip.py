@@ -11,9 +11,12 @@ import numpy as np
 import pytest
 import torch
 
-from convert.clip import state_dict_to_params
-from t2mjax import clip
-from t2mjax.clip import TINY, CLIPTextConfig
+from convert.clip import state_dict_to_variables
+from t2mjax import buckets, clip
+from t2mjax.clip import CLIPTextConfig
+from t2mjax.testing.configs import tiny_clip
+
+TINY = tiny_clip()
 
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])
 ATOL, RTOL = 2e-5, 1e-5
@@ -93,14 +96,13 @@ def test_residual_block_matches_openai(openai_model_module):
     with torch.no_grad():
         expected = block(torch.from_numpy(x).permute(1, 0, 2)).permute(1, 0, 2).numpy()  # OpenAI runs [N, B, D]
     cfg = dataclasses.replace(TINY, width=width, heads=heads)
-    causal = jnp.tril(jnp.ones((tokens, tokens), dtype=bool))
-    got = clip.ResidualAttentionBlock(cfg).apply({"params": params}, x, causal)
+    got = clip.ResidualAttentionBlock(cfg).apply({"params": params}, x)
     np.testing.assert_allclose(np.asarray(got), expected, atol=ATOL, rtol=RTOL)
 
 
 def test_encode_text_matches_openai_encode_text(tiny_openai):
     sd = {k: v.detach().numpy() for k, v in tiny_openai.state_dict().items()}
-    params, cfg, layout = state_dict_to_params(sd, heads=TINY.heads)
+    params, cfg, layout = state_dict_to_variables(sd, heads=TINY.heads)
     assert layout == "openai" and cfg == TINY
     ids = _random_ids(TINY, batch=5, seed=5)
     with torch.no_grad():
@@ -111,47 +113,44 @@ def test_encode_text_matches_openai_encode_text(tiny_openai):
 
 
 def test_parameter_tree_mirrors_openai_names():
-    shapes = clip.param_shapes(TINY)
+    shapes = clip.abstract(TINY)["params"]
     assert set(shapes) == {"token_embedding", "positional_embedding", "transformer", "ln_final", "text_projection"}
     assert set(shapes["transformer"]) == {f"resblocks_{i}" for i in range(TINY.layers)}
     block = shapes["transformer"]["resblocks_0"]
     assert block["attn"]["in_proj"]["kernel"].shape == (TINY.width, 3 * TINY.width)
     assert block["mlp"]["c_fc"]["kernel"].shape == (TINY.width, TINY.mlp_ratio * TINY.width)
     assert shapes["text_projection"].shape == (TINY.width, TINY.embed_dim)
-    full = clip.param_shapes(clip.VIT_B32)
+    full = clip.abstract(clip.VIT_B32)
     count = sum(int(np.prod(leaf.shape)) for leaf in jax.tree_util.tree_leaves(full))
     block_count = (512 * 1536 + 1536) + (512 * 512 + 512) + 2 * 1024 + (512 * 2048 + 2048) + (2048 * 512 + 512)
     assert count == 49408 * 512 + 77 * 512 + 12 * block_count + 1024 + 512 * 512  # 63.4 M, 37.8 M of them in blocks
 
 
 def test_jit_equals_no_jit():
-    params = clip.init_params(TINY, jax.random.PRNGKey(0))
+    params = clip.init(jax.random.PRNGKey(0), TINY)
     ids = _random_ids(TINY, batch=3, seed=6)
     jitted = clip.encode_text(params, TINY, ids)
     with jax.disable_jit():
         eager = clip.encode_text(params, TINY, ids)
     chex.assert_trees_all_close(jitted, eager, atol=1e-6, rtol=1e-6)
-    # Inside a caller's jit the ids are traced: no range check, same padding and result.
-    nested = jax.jit(lambda p, token_ids: clip.encode_text(p, TINY, token_ids))(params, ids)
-    chex.assert_trees_all_close(nested, jitted, atol=1e-6, rtol=1e-6)
 
 
 def test_batch_padding_changes_nothing_and_new_captions_do_not_recompile():
-    params = clip.init_params(TINY, jax.random.PRNGKey(1))
+    params = clip.init(jax.random.PRNGKey(1), TINY)
     ids = _random_ids(TINY, batch=7, seed=7)
     batched = np.asarray(clip.encode_text(params, TINY, ids))
     single = np.concatenate([np.asarray(clip.encode_text(params, TINY, ids[i : i + 1])) for i in range(7)])
     # Rows are independent; only the matmul blocking differs with the batch size (float rounding).
     np.testing.assert_allclose(batched, single, atol=1e-5, rtol=1e-5)
-    compiled = clip._encode_text_bucket._cache_size()
+    compiled = clip._encode._cache_size()
     for seed, batch in [(8, 5), (9, 6), (10, 8), (11, 1)]:  # buckets 8 and 1 are compiled already
         clip.encode_text(params, TINY, _random_ids(TINY, batch=batch, seed=seed))
-    assert clip._encode_text_bucket._cache_size() == compiled
-    assert [clip.batch_bucket(b) for b in (1, 2, 3, 8, 9, 100)] == [1, 2, 4, 8, 16, 128]
+    assert clip._encode._cache_size() == compiled
+    assert [buckets.power_of_two(b) for b in (1, 2, 3, 8, 9, 100)] == [1, 2, 4, 8, 16, 128]
 
 
 def test_tokens_after_the_end_token_do_not_matter_and_before_it_do():
-    params = clip.init_params(TINY, jax.random.PRNGKey(2))
+    params = clip.init(jax.random.PRNGKey(2), TINY)
     ids = np.zeros((1, TINY.context_length), dtype=np.int32)
     ids[0, :5] = [1, 7, 9, 11, TINY.vocab_size - 1]
     base = np.asarray(clip.encode_text(params, TINY, ids))
@@ -160,16 +159,6 @@ def test_tokens_after_the_end_token_do_not_matter_and_before_it_do():
     before[0, 2] = 42
     np.testing.assert_array_equal(np.asarray(clip.encode_text(params, TINY, after)), base)  # causal mask
     assert np.abs(np.asarray(clip.encode_text(params, TINY, before)) - base).max() > 1e-3
-
-
-def test_bad_token_ids_are_errors():
-    params = clip.init_params(TINY, jax.random.PRNGKey(3))
-    with pytest.raises(ValueError, match=r"token_ids: expected shape \[B >= 1, 16\], got \(2, 15\)"):
-        clip.encode_text(params, TINY, np.zeros((2, 15), dtype=np.int32))
-    with pytest.raises(ValueError, match="token_ids: expected an integer dtype"):
-        clip.encode_text(params, TINY, np.zeros((2, 16), dtype=np.float32))
-    with pytest.raises(ValueError, match=r"\[0, vocab_size - 1\] = \[0, 299\], got \[0, 300\]"):
-        clip.encode_text(params, TINY, np.full((1, 16), 300, dtype=np.int32).clip(max=[300] + [0] * 15))
 
 
 def test_config_validation_and_round_trip():

@@ -1,4 +1,4 @@
-"""The controller: GRU cell against torch, scan against a Python loop, padding, initial state, input checks."""
+"""The controller: GRU cell against torch, scan against a Python loop, padding, initial state, gradients."""
 
 import jax
 import jax.numpy as jnp
@@ -7,8 +7,16 @@ import pytest
 import torch
 
 from t2mjax import controller as ctrl
+from t2mjax.testing.configs import tiny_controller
 
-CFG = ctrl.tiny_config()
+CFG = tiny_controller()
+rollout_jit = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))
+
+
+def run(params, caption, waypoints, mask, T, num_steps=None, **starts):
+    """(P, head, delta) cut to T frames, from one jitted scan of num_steps (default max_frames) steps."""
+    out = rollout_jit(params, CFG, caption, waypoints, mask, T, num_steps=num_steps, **starts)
+    return out.P[:, :T], out.head[:, :T], out.delta[:, :T]
 
 
 def _inputs(cfg, batch=3, K=6, T=40, seed=0):
@@ -27,11 +35,11 @@ def _inputs(cfg, batch=3, K=6, T=40, seed=0):
 
 @pytest.fixture(scope="module")
 def params():
-    return ctrl.init_params(jax.random.PRNGKey(1), CFG)
+    return ctrl.init(jax.random.PRNGKey(1), CFG)
 
 
 def test_default_config_is_about_two_million_parameters():
-    shapes = ctrl.param_shapes(ctrl.ControllerConfig())
+    shapes = ctrl.abstract(ctrl.ControllerConfig())
     assert 1.8e6 <= ctrl.num_parameters(shapes) <= 2.2e6
 
 
@@ -63,7 +71,7 @@ def test_gru_cell_matches_torch():
 def test_scan_equals_python_loop_over_the_step_function(params):
     caption, waypoints, mask = _inputs(CFG)
     T = 40
-    out = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, T, num_steps=T)
+    out = ctrl.rollout(params, CFG, caption, waypoints, mask, T, num_steps=T)
     waypoints_sorted, mask_sorted, step = ctrl.make_step_fn(params, CFG, caption, waypoints, mask)
     position, head = ctrl.initial_state(CFG, waypoints_sorted, mask_sorted)
     carry = (jnp.zeros((3, CFG.hidden_dim)), position, head)
@@ -73,27 +81,27 @@ def test_scan_equals_python_loop_over_the_step_function(params):
         looped.append(emitted)
     for index, name in enumerate(("P", "head", "delta", "speed", "turn")):
         expected = np.stack([np.asarray(e[index]) for e in looped], axis=1)
-        np.testing.assert_allclose(np.asarray(out[name]), expected, atol=1e-5, rtol=1e-5, err_msg=name)
+        np.testing.assert_allclose(np.asarray(getattr(out, name)), expected, atol=1e-5, rtol=1e-5, err_msg=name)
 
 
 def test_jit_equals_no_jit(params):
     caption, waypoints, mask = _inputs(CFG, T=6)
-    jitted = ctrl.rollout(params, CFG, caption, waypoints, mask, 6, num_steps=6)
+    jitted = run(params, caption, waypoints, mask, 6, num_steps=6)
     with jax.disable_jit():
-        eager = ctrl.rollout(params, CFG, caption, waypoints, mask, 6, num_steps=6)
+        eager = run(params, caption, waypoints, mask, 6, num_steps=6)
     for a, b in zip(jitted, eager):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
 
 
 def test_shorter_T_and_fewer_waypoints_reuse_the_compiled_scan(params):
     caption, waypoints, mask = _inputs(CFG, T=30)
-    P_full, head_full, delta_full = ctrl.rollout(params, CFG, caption, waypoints, mask, 30)
-    before = ctrl._rollout_jit._cache_size()
-    P, head, delta = ctrl.rollout(params, CFG, caption, waypoints, mask, 64)
+    P_full, head_full, delta_full = run(params, caption, waypoints, mask, 30)
+    before = rollout_jit._cache_size()
+    P, head, delta = run(params, caption, waypoints, mask, 64)
     fewer = mask.copy()
     fewer[0, 3:] = False
-    ctrl.rollout(params, CFG, caption, waypoints, fewer, 50)
-    assert ctrl._rollout_jit._cache_size() == before
+    run(params, caption, waypoints, fewer, 50)
+    assert rollout_jit._cache_size() == before
     assert P_full.shape == (3, 30, 2) and P.shape == (3, 64, 2)
     # Frames before T do not depend on T: the first 30 frames agree.
     np.testing.assert_allclose(np.asarray(P[:, :30]), np.asarray(P_full), atol=1e-6)
@@ -102,33 +110,34 @@ def test_shorter_T_and_fewer_waypoints_reuse_the_compiled_scan(params):
 
 def test_frames_at_and_after_T_hold_the_state(params):
     caption, waypoints, mask = _inputs(CFG, T=20)
-    out = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, 20, num_steps=40)
-    held = np.asarray(out["P"][:, 20:])
+    out = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, num_steps=40)
+    held = np.asarray(out.P[:, 20:])
     np.testing.assert_array_equal(held, np.broadcast_to(held[:, :1], held.shape))
 
 
 def test_stop_skips_the_frames_after_it_and_changes_nothing_before(params):
     caption, waypoints, mask = _inputs(CFG, T=20)
-    full = ctrl.rollout_padded(params, CFG, caption, waypoints, mask, 20, num_steps=40)
-    stopped = jax.jit(lambda p, c, w, m: ctrl.rollout_padded(p, CFG, c, w, m, 20, num_steps=40, stop=jnp.int32(24)))(
+    full = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, num_steps=40)
+    stopped = jax.jit(lambda p, c, w, m: ctrl.rollout(p, CFG, c, w, m, 20, num_steps=40, stop=jnp.int32(24)))(
         params, caption, waypoints, mask)
     for name in ("P", "head", "delta", "speed", "turn"):
-        np.testing.assert_allclose(np.asarray(stopped[name][:, :24]), np.asarray(full[name][:, :24]), atol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(np.asarray(getattr(stopped, name)[:, :24]), np.asarray(getattr(full, name)[:, :24]),
+                                   atol=1e-6, err_msg=name)
     for name in ("P", "head"):  # held past T either way
-        np.testing.assert_allclose(np.asarray(stopped[name][:, 24:]), np.asarray(full[name][:, 24:]), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(getattr(stopped, name)[:, 24:]), np.asarray(getattr(full, name)[:, 24:]),
+                                   atol=1e-6)
     for name in ("delta", "speed", "turn"):  # not computed past stop
-        assert np.all(np.asarray(stopped[name][:, 24:]) == 0.0)
-        assert np.any(np.asarray(full[name][:, 24:]) != 0.0)
+        assert np.all(np.asarray(getattr(stopped, name)[:, 24:]) == 0.0)
+        assert np.any(np.asarray(getattr(full, name)[:, 24:]) != 0.0)
 
 
 def test_padding_and_row_order_do_not_change_the_result(params):
     caption, waypoints, mask = _inputs(CFG, K=6, T=30)
-    P, head, delta = ctrl.rollout(params, CFG, caption, waypoints, mask, 30)
+    P, head, delta = run(params, caption, waypoints, mask, 30)
     order = np.random.default_rng(3).permutation(6)
     padded_w = np.concatenate([waypoints[:, order], np.full((3, 4, 3), 7.0, np.float32)], axis=1)
     padded_m = np.concatenate([mask[:, order], np.zeros((3, 4), bool)], axis=1)
-    P2, head2, delta2 = ctrl.rollout(params, CFG, caption, padded_w, padded_m, 30)
+    P2, head2, delta2 = run(params, caption, padded_w, padded_m, 30)
     np.testing.assert_allclose(np.asarray(P2), np.asarray(P), atol=1e-5)
     np.testing.assert_allclose(np.asarray(delta2), np.asarray(delta), atol=1e-5)
 
@@ -139,11 +148,11 @@ def test_initial_state(params):
                           [[10, -3.0, 0.0], [0, 0.0, 0.0]],  # no frame 0 -> origin, faces -X
                           [[5, 0.0, 0.0], [0, 0.0, 0.0]]], np.float32)  # no usable target -> heading 0
     mask = np.array([[True, True], [True, False], [False, False]])
-    P, head, _ = ctrl.rollout(params, CFG, caption, waypoints, mask, 20)
+    P, head, _ = run(params, caption, waypoints, mask, 20)
     np.testing.assert_allclose(np.asarray(P[:, 0]), [[1.0, 2.0], [0.0, 0.0], [0.0, 0.0]], atol=1e-6)
     np.testing.assert_allclose(np.asarray(head[:, 0]), [np.pi / 2, np.pi, 0.0], atol=1e-6)
     start = np.array([[1.0, 2.0], [4.0, 4.0], [-1.0, 0.5]], np.float32)
-    P, head, _ = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, start=start, start_heading=np.ones(3))
+    P, head, _ = run(params, caption, waypoints, mask, 20, start_B2=start, start_heading_B=np.ones(3, np.float32))
     np.testing.assert_allclose(np.asarray(P[:, 0]), start, atol=1e-6)
     np.testing.assert_allclose(np.asarray(head[:, 0]), np.ones(3), atol=1e-6)
 
@@ -153,44 +162,10 @@ def test_gradients_are_finite_also_without_waypoints(params):
     mask[1] = False
 
     def loss(p, w):
-        out = ctrl.rollout_padded(p, CFG, caption, w, mask, 16, num_steps=16)
-        return jnp.sum(out["P"] ** 2) + jnp.sum(out["delta"] ** 2)
+        out = ctrl.rollout(p, CFG, caption, w, mask, 16, num_steps=16)
+        return jnp.sum(out.P ** 2) + jnp.sum(out.delta ** 2)
 
     grads = jax.grad(loss, argnums=(0, 1))(params, jnp.asarray(waypoints))
     leaves = jax.tree_util.tree_leaves(grads)
     assert all(np.all(np.isfinite(np.asarray(g))) for g in leaves)
     assert any(np.any(np.asarray(g) != 0) for g in jax.tree_util.tree_leaves(grads[0]))
-
-
-@pytest.mark.parametrize("change, message", [
-    (lambda w, m: w.__setitem__((0, 1, 0), 40.0), r"frame 40 is outside \[0, T-1\] = \[0, 39\]"),
-    (lambda w, m: w.__setitem__((0, 1, 0), -1.0), r"frame -1 is outside"),
-    (lambda w, m: w.__setitem__((0, 1, 1), np.nan), "NaN or inf"),
-    (lambda w, m: w.__setitem__((0, 1, 2), np.inf), "NaN or inf"),
-    (lambda w, m: w.__setitem__((0, 1, 0), 2.5), "not an integer"),
-    (lambda w, m: w.__setitem__((0, 1), w[0, 2] + np.array([0, 1, 0])), "appears twice with different targets"),
-])
-def test_bad_waypoints_raise(params, change, message):
-    caption, waypoints, mask = _inputs(CFG, T=40)
-    change(waypoints, mask)
-    with pytest.raises(ValueError, match=message):
-        ctrl.rollout(params, CFG, caption, waypoints, mask, 40)
-
-
-def test_bad_shapes_and_lengths_raise(params):
-    caption, waypoints, mask = _inputs(CFG, K=6, T=40)
-    with pytest.raises(ValueError, match="above the padded maximum max_waypoints = 16"):
-        big = np.zeros((3, 17, 3), np.float32)
-        ctrl.rollout(params, CFG, caption, big, np.zeros((3, 17), bool), 40)
-    with pytest.raises(ValueError, match=r"T: must be an integer in \[1, 64\]"):
-        ctrl.rollout(params, CFG, caption, waypoints, mask, 65)
-    with pytest.raises(ValueError, match="caption_feat"):
-        ctrl.rollout(params, CFG, caption[:, :3], waypoints, mask, 40)
-    with pytest.raises(ValueError, match="mask"):
-        ctrl.rollout(params, CFG, caption, waypoints, mask.astype(np.float32), 40)
-    with pytest.raises(ValueError, match="differs from the frame-0 waypoint"):
-        ctrl.rollout(params, CFG, caption, waypoints, mask, 40, start=np.full((3, 2), 9.0, np.float32))
-    nan_caption = caption.copy()
-    nan_caption[0, 0] = np.nan
-    with pytest.raises(ValueError, match="caption_feat: contains NaN"):
-        ctrl.rollout(params, CFG, nan_caption, waypoints, mask, 40)

@@ -15,6 +15,7 @@ import torch
 import transformers
 
 from convert import clip as convert_clip
+from t2mjax import components
 from t2mjax.clip import VIT_B32, encode_text
 from t2mjax.tokenizer import tokenize
 
@@ -154,7 +155,8 @@ def test_reference_models_agree(vit_b32):
 def test_vit_b32_parity_through_each_converter(vit_b32, ids, source):
     out = vit_b32["folder"] / f"converted_{source}"
     convert_clip.convert(str(vit_b32[source]), str(out))
-    params, cfg = convert_clip.load_converted(str(out))
+    loaded = components.load(str(out), "clip")
+    params, cfg = loaded.variables, loaded.config
     assert cfg == VIT_B32
     got = np.asarray(encode_text(params, cfg, ids))
     diff = max_abs_diff(got, vit_b32["hf"])
@@ -211,7 +213,7 @@ def test_not_a_clip_text_tower_is_an_error(tmp_path):
 def test_text_model_without_projection_is_an_error(tiny_hf_state):
     state = {k: v for k, v in tiny_hf_state.items() if k != "text_projection.weight"}
     with pytest.raises(ValueError, match=r"not a CLIP text tower: key 'text_projection.weight' is missing"):
-        convert_clip.state_dict_to_params(state)
+        convert_clip.state_dict_to_variables(state)
 
 
 def test_missing_and_unexpected_keys_are_listed(tiny_hf_state):
@@ -219,7 +221,7 @@ def test_missing_and_unexpected_keys_are_listed(tiny_hf_state):
     del state["text_model.final_layer_norm.bias"]
     state["text_model.encoder.layers.0.adapter.weight"] = np.zeros(3, dtype=np.float32)
     with pytest.raises(ValueError) as error:
-        convert_clip.state_dict_to_params(state)
+        convert_clip.state_dict_to_variables(state)
     message = str(error.value)
     assert "missing keys (1): text_model.final_layer_norm.bias" in message
     assert "unexpected keys (1): text_model.encoder.layers.0.adapter.weight" in message
@@ -247,7 +249,7 @@ def test_command_line_refuses_to_overwrite_without_force(tiny_hf_state, tmp_path
     torch.save({k: torch.from_numpy(v) for k, v in tiny_hf_state.items()}, path)
     out = tmp_path / "clip"
     assert convert_clip.main([str(path), str(out)]) == 0
-    assert sorted(os.listdir(out)) == ["config.json", "params"]
+    assert sorted(os.listdir(out)) == ["component.json", "params"]
     assert convert_clip.main([str(path), str(out)]) == 1
     assert "already exists (pass --force" in capsys.readouterr().err
     assert convert_clip.main([str(path), str(out), "--force"]) == 0

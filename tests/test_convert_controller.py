@@ -2,12 +2,15 @@
 
 import os
 
+import jax
 import numpy as np
 import pytest
 import torch
 
 from convert import controller as convert_controller
+from t2mjax import components
 from t2mjax import controller as ctrl
+from t2mjax.testing.configs import tiny_controller
 from tests.reference.controller import ReferenceController
 
 
@@ -38,11 +41,12 @@ def test_full_size_rollout_matches_the_reference_loop_after_conversion(tmp_path)
     reference = ReferenceController(**cfg.to_dict()).eval()
     path = _save(reference, str(tmp_path / "ctrl.pth"))
     assert convert_controller.main([path, str(tmp_path / "out")]) == 0
-    loaded_cfg, params = convert_controller.load(str(tmp_path / "out"))
-    assert loaded_cfg == cfg
+    loaded = components.load(str(tmp_path / "out"), "controller")
+    assert loaded.config == cfg
     T = 200
     caption, waypoints, mask = _case(cfg, batch=3, K=8, T=T, seed=0)
-    P, head, delta = ctrl.rollout(params, cfg, caption, waypoints, mask, T)
+    out = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))(loaded.variables, cfg, caption, waypoints, mask, T)
+    P, head, delta = out.P[:, :T], out.head[:, :T], out.delta[:, :T]
     P_ref, head_ref, delta_ref = reference(torch.tensor(caption), torch.tensor(waypoints), torch.tensor(mask), T)
     np.testing.assert_allclose(np.asarray(P), P_ref.numpy(), atol=1e-4, rtol=0)
     np.testing.assert_allclose(np.asarray(head), head_ref.numpy(), atol=1e-4, rtol=0)
@@ -53,7 +57,7 @@ def test_full_size_rollout_matches_the_reference_loop_after_conversion(tmp_path)
 
 
 def test_config_is_inferred_from_shapes(tmp_path):
-    cfg = ctrl.tiny_config(num_next=3, memory_dim=6, hidden_dim=20)
+    cfg = tiny_controller(num_next=3, memory_dim=6, hidden_dim=20)
     reference = ReferenceController(**cfg.to_dict())
     state = {k: v.numpy() for k, v in reference.state_dict().items()}
     convert_controller.params_from_state_dict(state)
@@ -62,7 +66,7 @@ def test_config_is_inferred_from_shapes(tmp_path):
 
 
 def test_wrong_layout_lists_missing_and_unexpected_keys(tmp_path):
-    state = ReferenceController(**ctrl.tiny_config().to_dict()).state_dict()
+    state = ReferenceController(**tiny_controller().to_dict()).state_dict()
     state["rnn.weight_ih_l0"] = state.pop("gru.weight_ih")
     path = str(tmp_path / "other.pth")
     torch.save(state, path)
@@ -74,7 +78,7 @@ def test_wrong_layout_lists_missing_and_unexpected_keys(tmp_path):
 
 
 def test_inconsistent_shapes_fail(tmp_path):
-    state = ReferenceController(**ctrl.tiny_config().to_dict()).state_dict()
+    state = ReferenceController(**tiny_controller().to_dict()).state_dict()
     state["gru.weight_ih"] = torch.zeros(state["gru.weight_ih"].shape[0], state["gru.weight_ih"].shape[1] + 1)
     path = str(tmp_path / "bad.pth")
     torch.save(state, path)
@@ -83,17 +87,17 @@ def test_inconsistent_shapes_fail(tmp_path):
 
 
 def test_refuses_to_overwrite_without_force(tmp_path):
-    path = _save(ReferenceController(**ctrl.tiny_config().to_dict()), str(tmp_path / "tiny.pth"))
+    path = _save(ReferenceController(**tiny_controller().to_dict()), str(tmp_path / "tiny.pth"))
     out = str(tmp_path / "out")
     convert_controller.convert(path, out, max_frames=64)
     with pytest.raises(FileExistsError, match="--force"):
         convert_controller.convert(path, out, max_frames=64)
     cfg, _ = convert_controller.convert(path, out, force=True, max_frames=32)
-    assert convert_controller.load(out)[0].max_frames == 32 == cfg.max_frames
+    assert components.load(out).config.max_frames == 32 == cfg.max_frames
 
 
 def test_published_name_is_md5_checked(tmp_path):
-    path = _save(ReferenceController(**ctrl.tiny_config().to_dict()),
+    path = _save(ReferenceController(**tiny_controller().to_dict()),
                  str(tmp_path / "ctrl_head_v18" / "ctrl_best.pth"))
     with pytest.raises(ValueError, match="md5"):
         convert_controller.convert(path, str(tmp_path / "out"))

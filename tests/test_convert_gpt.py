@@ -1,5 +1,6 @@
 """convert/gpt.py on state dicts built by the reference module with the real key layout."""
 
+
 import json
 
 import jax
@@ -8,10 +9,11 @@ import pytest
 import torch
 
 from convert import gpt as convert_gpt
-from t2mjax import checkpoint, gpt
+from t2mjax import checkpoint, components, gpt
+from t2mjax.testing.configs import tiny_gpt
 from tests.reference import gpt as reference
 
-CFG = gpt.tiny_config()
+CFG = tiny_gpt()
 
 
 def state_of(cfg, seed=0):
@@ -45,11 +47,11 @@ def test_released_layout_has_314_keys_and_nine_layers_per_half():
     assert len(state) == 314
     params, inferred, _ = convert_gpt.convert_state_dict(state, n_head=4)
     assert inferred == cfg
-    checkpoint.check_tree_matches(params, gpt.param_shapes(cfg), "9 per half")
+    checkpoint.check_tree_matches(params, gpt.abstract(cfg), "9 per half")
 
 
 def test_mapping_transposes_linears_and_keeps_embeddings(tiny_state):
-    params, _, _ = convert_gpt.convert_state_dict(tiny_state, n_head=4)
+    params = convert_gpt.convert_state_dict(tiny_state, n_head=4)[0]["params"]
     qkv = params["trans_head"]["blocks_1"]["attn"]["qkv"]
     width = qkv["kernel"].shape[0]
     for index, name in enumerate(("query", "key", "value")):  # fused column blocks, in q, k, v order
@@ -67,13 +69,13 @@ def test_cli_round_trip(tmp_path, tiny_state):
     torch.save({"trans": {key: torch.from_numpy(value) for key, value in tiny_state.items()}}, source)
     out = tmp_path / "gpt"
     assert convert_gpt.main([str(source), str(out), "--heads", "4"]) == 0
-    params, cfg = gpt.load(str(out))
+    loaded = components.load(str(out), "gpt")
+    params, cfg = loaded.variables, loaded.config
     assert cfg == CFG
     expected, _, _ = convert_gpt.convert_state_dict(tiny_state, n_head=4)
     jax.tree_util.tree_map(np.testing.assert_array_equal, params, expected)
-    written = json.loads((out / "config.json").read_text())
-    assert written["conversion"]["n_head_from"] == "--heads"
-    assert written["conversion"]["num_keys"] == len(tiny_state)
+    assert loaded.meta["conversion"]["n_head_from"] == "--heads"
+    assert loaded.meta["conversion"]["num_keys"] == len(tiny_state)
     with pytest.raises(FileExistsError, match="--force"):
         convert_gpt.main([str(source), str(out), "--heads", "4"])
     assert convert_gpt.main([str(source), str(out), "--heads", "4", "--force"]) == 0

@@ -10,7 +10,7 @@ import torch
 
 from convert import torch_io
 from convert import vq as convert_vq
-from t2mjax import checkpoint, vq
+from t2mjax import checkpoint, components, vq
 from tests.reference.vq import ReferenceVQVAE
 
 TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24)
@@ -50,11 +50,11 @@ def test_round_trip_through_the_cli(tmp_path, sizes, capsys):
     assert convert_vq.main([str(path), str(out_dir)]) == 0
     assert "not the published vqvae.pth" in capsys.readouterr().out
 
-    variables, cfg = vq.load_converted(out_dir)  # restore_tree checks the stored tree against eval_shape first
+    loaded = components.load(out_dir, "vq")  # restore_tree checks the stored tree against the config's shapes first
+    variables, cfg = loaded.variables, loaded.config
     assert cfg == vq.VQConfig(**sizes)
-    checkpoint.check_tree_matches(variables, vq.abstract_variables(cfg), "restored")
-    meta = json.loads((out_dir / vq.CONFIG_NAME).read_text())
-    assert meta["source"] == {"file": "my_vq.pth", "md5": torch_io.md5sum(path), "published": False}
+    checkpoint.check_tree_matches(variables, vq.abstract(cfg), "restored")
+    assert loaded.meta["source"] == {"file": "my_vq.pth", "md5": torch_io.md5sum(path), "published": False}
     _check_outputs(ref, variables, cfg)
 
 
@@ -77,7 +77,8 @@ def test_bare_and_module_prefixed_files(tmp_path):
                         ("dp.pth", {"net": {"module." + k: v for k, v in ref.state_dict().items()}})]:
         torch.save(saved, tmp_path / name)
         convert_vq.convert_file(str(tmp_path / name), str(tmp_path / f"{name}.out"))
-        variables, cfg = vq.load_converted(tmp_path / f"{name}.out")
+        loaded = components.load(tmp_path / f"{name}.out")
+        variables, cfg = loaded.variables, loaded.config
         assert cfg == want_cfg
         jax.tree_util.tree_map(np.testing.assert_array_equal, variables, want)
 
@@ -122,7 +123,7 @@ def test_md5_rules_and_overwrite(tmp_path, capsys):
     assert not out_dir.exists()  # nothing written on failure
 
     assert convert_vq.main([str(published_name), str(out_dir), "--no-md5-check"]) == 0
-    assert json.loads((out_dir / vq.CONFIG_NAME).read_text())["source"]["published"] is False
+    assert components.load(out_dir).meta["source"]["published"] is False
 
     assert convert_vq.main([str(published_name), str(out_dir), "--no-md5-check"]) == 1
     assert "already exists (pass --force" in capsys.readouterr().err
@@ -132,7 +133,7 @@ def test_md5_rules_and_overwrite(tmp_path, capsys):
     assert "--md5 asked for" in capsys.readouterr().err
     assert convert_vq.main([str(tmp_path / "missing.pth"), str(tmp_path / "y")]) == 1
     assert "checkpoint file not found" in capsys.readouterr().err
-    variables, _ = vq.load_converted(out_dir)
+    variables = components.load(out_dir).variables
     jax.tree_util.tree_map(np.testing.assert_array_equal, variables, convert_vq.convert_state_dict(_numpy_state(ref))[0])
 
 
@@ -140,9 +141,9 @@ def test_restore_rejects_a_tree_from_another_config(tmp_path):
     ref = _reference(6, **TINY)
     torch.save({"net": ref.state_dict()}, tmp_path / "a.pth")
     convert_vq.convert_file(str(tmp_path / "a.pth"), str(tmp_path / "out"))
-    meta_path = tmp_path / "out" / vq.CONFIG_NAME
+    meta_path = tmp_path / "out" / components.DESCRIPTION
     meta = json.loads(meta_path.read_text())
     meta["config"]["width"] = 32
     meta_path.write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="shape/dtype"):
-        vq.load_converted(tmp_path / "out")
+        components.load(tmp_path / "out")

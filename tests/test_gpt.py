@@ -2,52 +2,25 @@
 
 import re
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import torch
 
-from convert.gpt import convert_state_dict
 from t2mjax import gpt
+from t2mjax.testing.configs import tiny_gpt
 from tests.conftest import SHARED
+from tests.gpt_helpers import build, random_inputs, reference_logits
 from tests.reference import gpt as reference
 
-CFG = gpt.tiny_config()
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
+CFG = tiny_gpt()
 SPEC = SHARED / "docs" / "T2M_GPT_SPEC.md"
-
-
-def build(cfg, seed=0, weight_std=0.02):
-    model = reference.randomize_(reference.from_config(cfg), seed, weight_std)
-    params, inferred, _ = convert_state_dict(reference.state_dict_numpy(model), cfg.n_head)
-    assert inferred == cfg
-    return model, params
-
-
-def reference_logits(model, cond, ids):
-    with torch.no_grad():
-        return model(torch.from_numpy(np.asarray(ids, np.int64)), torch.from_numpy(cond)).numpy()
-
-
-@pytest.fixture(scope="module", autouse=True)
-def single_torch_thread():
-    """The reference's small forwards run far faster on one thread, above all on a shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
 def tiny():
     return build(CFG, seed=1, weight_std=0.1)
-
-
-def random_inputs(cfg, batch, length, seed, highest=None):
-    rng = np.random.default_rng(seed)
-    cond = rng.normal(size=(batch, cfg.clip_dim)).astype(np.float32)
-    ids = rng.integers(0, (cfg.pad_id if highest is None else highest) + 1, size=(batch, length))
-    return cond, ids.astype(np.int32)
 
 
 def spec_listing():
@@ -99,12 +72,11 @@ def test_cached_steps_equal_full_forward(tiny):
     _, params = tiny
     cond, ids = random_inputs(CFG, 2, CFG.max_context, seed=4)
     full = np.asarray(gpt.logits(params, CFG, cond, ids))
-    step = gpt.step
-    cache = gpt.init_cache(CFG, 2)
-    stepped = []
-    for position in range(CFG.block_size):  # position 0 is the condition, then one token at a time
-        token = ids[:, position - 1] if position else np.zeros(2, np.int32)
-        logits, cache = step(params, CFG, jnp.asarray(token), cache, position, jnp.asarray(cond))
+    # Position 0 (the condition) by a prefill of no tokens, then one token at a time.
+    logits, cache = gpt.prefill(params, CFG, jnp.asarray(cond), jnp.zeros((2, 0), jnp.int32), gpt.init_cache(CFG, 2))
+    stepped = [np.asarray(logits[:, 0])]
+    for position in range(1, CFG.block_size):
+        logits, cache = gpt.step(params, CFG, jnp.asarray(ids[:, position - 1]), cache, position)
         stepped.append(np.asarray(logits))
     np.testing.assert_allclose(np.stack(stepped, 1), full, atol=1e-5, rtol=0)
 
@@ -112,7 +84,7 @@ def test_cached_steps_equal_full_forward(tiny):
     logits, cache = gpt.prefill(params, CFG, jnp.asarray(cond), jnp.asarray(ids[:, :prefix]), gpt.init_cache(CFG, 2))
     np.testing.assert_allclose(np.asarray(logits), full[:, : prefix + 1], atol=1e-5, rtol=0)
     for position in range(prefix + 1, CFG.block_size):
-        logits, cache = step(params, CFG, jnp.asarray(ids[:, position - 1]), cache, position, jnp.asarray(cond))
+        logits, cache = gpt.step(params, CFG, jnp.asarray(ids[:, position - 1]), cache, position)
         np.testing.assert_allclose(np.asarray(logits), full[:, position], atol=1e-5, rtol=0)
 
 
@@ -125,26 +97,3 @@ def test_config_round_trip_and_validation():
         gpt.GPTConfig(num_layers=0)
     with pytest.raises(ValueError, match="unknown fields"):
         gpt.GPTConfig.from_dict({**CFG.to_dict(), "heads": 3})
-    assert gpt.tokens_for_frames(600) == 150
-    assert gpt.tokens_for_frames(601) == 151
-
-
-def test_bad_inputs_raise(tiny):
-    _, params = tiny
-    cond, ids = random_inputs(CFG, 2, 3, seed=6)
-    with pytest.raises(ValueError, match=r"cond: expected shape \[B, clip_dim\] = \[B, 24\]"):
-        gpt.logits(params, CFG, cond[:, :10], ids)
-    with pytest.raises(ValueError, match="cond: expected shape"):
-        gpt.logits(params, CFG, cond[0], ids)
-    with pytest.raises(ValueError, match="cond: contains NaN"):
-        gpt.logits(params, CFG, np.full_like(cond, np.nan), ids)
-    with pytest.raises(ValueError, match=r"ids: values must be in \[0, 17\], got min 0, max 18"):
-        gpt.logits(params, CFG, cond, np.where(ids == ids[0, 0], 18, 0))
-    with pytest.raises(ValueError, match=r"ids: values must be in \[0, 17\], got min -1"):
-        gpt.logits(params, CFG, cond, -np.ones_like(ids))
-    with pytest.raises(ValueError, match="ids: 12 tokens do not fit; at most 11"):
-        gpt.logits(params, CFG, cond, np.zeros((2, 12), np.int32))
-    with pytest.raises(ValueError, match="ids: expected shape"):
-        gpt.logits(params, CFG, cond, ids[:1])
-    with pytest.raises(ValueError, match="integer dtype"):
-        gpt.logits(params, CFG, cond, ids.astype(np.float32))

@@ -10,9 +10,11 @@ import scipy.stats
 import torch
 
 from t2mjax import gpt
-from t2mjax.sampling import SampleOutput, SamplerOptions, choose_tokens, sample_loop
-from tests.reference import gpt as reference
-from tests.test_gpt import build, reference_logits, single_torch_thread  # noqa: F401 (autouse fixture)
+from t2mjax.sampling import SamplerOptions, choose_tokens, sample_loop
+from t2mjax.testing.configs import tiny_gpt
+from tests.gpt_helpers import build, reference_logits
+
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 ALPHA = 1e-3  # significance level of the distribution tests; seeds are fixed, so results are reproducible
 
@@ -111,10 +113,6 @@ def test_gpt_sample_limits_match_the_unlimited_prefix(smooth):
     np.testing.assert_array_equal(cut.lengths, [1, 4, 7])
     for row, length in enumerate([1, 4, 7]):
         np.testing.assert_array_equal(cut.ids[row, :length], full.ids[row, :length])
-    with pytest.raises(ValueError, match=r"limits_B: each must be in \[0, options.max_tokens\]"):
-        gpt.sample(params, CFG, cond, jax.random.key(2), options, limits_B=np.array([1, 4, CFG.max_context + 1]))
-    with pytest.raises(ValueError, match=r"limits_B: expected integers of shape \[B\] = \[3\]"):
-        gpt.sample(params, CFG, cond, jax.random.key(2), options, limits_B=np.array([1, 4]))
 
 
 def test_sliding_window_refill_schedule_and_context():
@@ -191,8 +189,8 @@ def test_temperature_top_k_top_p_distributions():
 # ---------------------------------------------------------------------------------------------------------
 # The GPT (tiny widths) against the reference's uncached sample() and full forward.
 
-CFG = gpt.tiny_config()
-LONG_CFG = gpt.tiny_config(block_size=51)  # tiny widths, the published block: 50 tokens after the condition
+CFG = tiny_gpt()
+LONG_CFG = tiny_gpt(block_size=51)  # tiny widths, the published block: 50 tokens after the condition
 
 
 @pytest.fixture(scope="module")
@@ -302,7 +300,7 @@ def check_windows(model, cfg, cond_row, history, first_new, window):
 
 def test_600_frames_is_one_call_of_150_tokens_and_windows_match_fresh_forwards(long_model):
     model, params = long_model
-    tokens = gpt.tokens_for_frames(600)
+    tokens = 600 // 4  # 600 frames at 4 frames per token
     cond = conditions(LONG_CFG, 2, seed=3)
     options = SamplerOptions(max_tokens=tokens, min_tokens=tokens, greedy=True, window=25)
     output = gpt.sample(params, LONG_CFG, cond, jax.random.key(0), options)
@@ -326,21 +324,13 @@ def test_cap_and_reinfer_continues_the_kept_tokens_under_a_new_caption(long_mode
         check_windows(model, LONG_CFG, cond_new[row], history, keep, 25)
 
 
-def test_bad_sampling_inputs_raise(sharp):
+def test_sampler_options_are_checked(sharp):
     _, params = sharp
     cond = conditions(CFG, 2, seed=6)
-    key = jax.random.key(0)
-    with pytest.raises(ValueError, match=r"options.window: 11 must be in \[1, block_size - 2\] = \[1, 10\]"):
-        gpt.sample(params, CFG, cond, key, SamplerOptions(window=11))
+    with pytest.raises(ValueError, match=r"options.window: 11 must be < max_context = 11"):
+        gpt.sample(params, CFG, cond, jax.random.key(0), SamplerOptions(window=11))
     with pytest.raises(ValueError, match="options.window: 25"):
-        gpt.sample(params, CFG, cond, key, SamplerOptions(window=25))  # the published default needs block 51
-    with pytest.raises(ValueError, match="cond: expected shape"):
-        gpt.sample(params, CFG, cond[:, :3], key, SamplerOptions(window=5))
-    prefix = np.full((2, 4), CFG.end_id, np.int32)
-    with pytest.raises(ValueError, match=r"prefix: values must be in \[0, 15\]"):
-        gpt.continue_sample(params, CFG, cond, prefix, 2, key, SamplerOptions(window=5))
-    with pytest.raises(ValueError, match=r"keep: 5 must be an int in \[0, min\(prefix length, block_size - 1\)\] = \[0, 4\]"):
-        gpt.continue_sample(params, CFG, cond, np.zeros((2, 4), np.int32), 5, key, SamplerOptions(window=5))
+        gpt.sample(params, CFG, cond, jax.random.key(0), SamplerOptions(window=25))  # the published default needs block 51
     with pytest.raises(ValueError, match="min_tokens"):
         SamplerOptions(max_tokens=5, min_tokens=6)
     with pytest.raises(ValueError, match="temperature"):
@@ -349,5 +339,3 @@ def test_bad_sampling_inputs_raise(sharp):
         SamplerOptions(top_k=0)
     with pytest.raises(ValueError, match="top_p"):
         SamplerOptions(top_p=1.5)
-    with pytest.raises(ValueError, match="options.top_k: 40 exceeds the 17"):
-        gpt.sample(params, CFG, cond, key, SamplerOptions(top_k=40, window=5))

@@ -7,13 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from convert import controller as convert_controller
-from t2mjax import controller as ctrl
-from t2mjax import motion
+from t2mjax import components, motion
+from t2mjax.controller import Rollout
+from t2mjax.testing.configs import tiny_controller
 from train import controller as train_ctrl
 from train import data, losses, paths, waypoints
 
-TINY = ctrl.tiny_config(caption_dim=data.CAPTION_DIM)
+TINY = tiny_controller(caption_dim=data.CAPTION_DIM)
 
 
 def _tiny_train_config(**overrides):
@@ -110,12 +110,12 @@ def test_losses_vanish_on_the_ground_truth():
                                 np.zeros((6, data.CAPTION_DIM), np.float32), [0, 0, 1, 0, 0], 60)
     travel, moving = losses.gt_travel(batch["path"], TINY.fps, tcfg.moving_speed)
     step = jnp.linalg.norm(jnp.diff(batch["path"], axis=1), axis=-1)
-    out = {"P": batch["path"], "head": travel, "delta": batch["facing"] - travel,
-           "speed": jnp.concatenate([step[:, :1], step], 1), "turn": jnp.zeros((6, 60))}
+    out = Rollout(P=batch["path"], head=travel, delta=batch["facing"] - travel,
+                  speed=jnp.concatenate([step[:, :1], step], 1), turn=jnp.zeros((6, 60)))
     terms = losses.loss_terms(out, batch, TINY, tcfg, 60)
     assert float(terms["path"]) < 1e-5 and float(terms["waypoint"]) < 1e-5
     assert float(terms["travel"]) < 1e-3
-    shifted = dict(out, P=out["P"] + 0.5)
+    shifted = out.replace(P=out.P + 0.5)
     assert float(losses.loss_terms(shifted, batch, TINY, tcfg, 60)["path"]) > 0.4
 
 
@@ -143,7 +143,8 @@ def test_resume_continues_from_the_saved_step(tmp_path):
     steps_logged = [r["step"] for r in records if "loss" in r]
     assert steps_logged == [1, 2, 3, 4, 5]  # the second run did not start over
     assert set(summary) >= {"waypoint_error_m_median", "heading_error_deg_median", "jitter_deg_per_frame_median"}
-    cfg, params = convert_controller.load(out)  # the exported tree is the final one
+    exported = components.load(f"{out}/controller", "controller")  # the exported tree is the final one
+    cfg, params = exported.config, exported.variables
     assert cfg == TINY
     same = jax.tree_util.tree_map(lambda a, b: np.array_equal(np.asarray(a), np.asarray(b)), params, state["params"])
     assert all(jax.tree_util.tree_leaves(same))

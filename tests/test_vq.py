@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from convert.vq import convert_state_dict
-from t2mjax import vq
+from t2mjax import buckets, vq
 from tests.conftest import SHARED
 from tests.reference.vq import ReferenceVQVAE
 
@@ -71,7 +71,7 @@ def test_reference_state_dict_is_the_spec_listing():
 
 @pytest.mark.parametrize("width, params", [(263, 19_436_807), (310, 19_581_238)])  # spec 1.5 and 1.6
 def test_released_sizes_have_the_spec_parameter_count(width, params):
-    tree = vq.abstract_variables(vq.VQConfig(input_width=width))
+    tree = vq.abstract(vq.VQConfig(input_width=width))
     assert sum(int(np.prod(leaf.shape)) for leaf in jax.tree_util.tree_leaves(tree["params"])) == params
     assert tree["vq_stats"]["codebook"].shape == (512, 512)
 
@@ -254,8 +254,8 @@ def test_decode_padded_compiles_once_per_bucket_and_equals_unpadded(tiny_263):
     rng = np.random.default_rng(16)
     padded = jax.jit(vq.decode_padded, static_argnums=1)
     unpadded = jax.jit(vq.decode, static_argnums=1)
-    bucket = vq.bucket_tokens(9)
-    assert bucket == 16 and vq.bucket_tokens(16) == 16 and vq.bucket_tokens(50) == 64
+    bucket = buckets.token_bucket(9)
+    assert bucket == 16 and buckets.token_bucket(16) == 16 and buckets.token_bucket(50) == 64
     for tokens in range(1, bucket + 1):
         rows = [rng.integers(0, cfg.nb_code, size=tokens), rng.integers(0, cfg.nb_code, size=bucket + 1 - tokens)]
         ids, lengths = vq.pad_token_rows(rows)
@@ -276,33 +276,13 @@ def test_decode_padded_compiles_once_per_bucket_and_equals_unpadded(tiny_263):
     assert ids.shape[1] == 32 and padded._cache_size() == 2  # the next bucket is a new shape
 
 
-def test_decode_padded_rejects_bad_lengths_and_codes(tiny_263):
+def test_decode_padded_empty_rows_and_padding_rows(tiny_263):
     _, variables, cfg = tiny_263
     ids = jnp.zeros((2, 16), jnp.int32)
-    with pytest.raises(ValueError, match=r"lengths: each must be in \[0, Nmax\] = \[0, 16\]"):
-        vq.decode_padded(variables, cfg, ids, jnp.array([-1, 4]))
-    with pytest.raises(ValueError, match=r"lengths: each must be in \[0, Nmax\] = \[0, 16\], got range \[4, 17\]"):
-        vq.decode_padded(variables, cfg, ids, jnp.array([17, 4]))
     out = np.asarray(vq.decode_padded(variables, cfg, ids, jnp.array([0, 4])))
     assert not out[0].any() and out[1, :16].any() and not out[1, 16:].any()  # an empty row has no frames
-    with pytest.raises(ValueError, match=r"lengths: expected shape \[B\]"):
-        vq.decode_padded(variables, cfg, ids, jnp.array([4]))
-    with pytest.raises(ValueError, match=r"ids: values must be in \[0, nb_code - 1\] = \[0, 63\]"):
-        vq.decode_padded(variables, cfg, ids.at[1, 3].set(64), jnp.array([16, 4]))
     with pytest.raises(ValueError, match="max_tokens"):
         vq.pad_token_rows([[1, 2, 3]], max_tokens=2)
-
-
-def test_bad_inputs_name_the_field(tiny_263):
-    _, variables, cfg = tiny_263
-    with pytest.raises(ValueError, match=r"x: expected shape \[B, T, 263\]"):
-        vq.encode(variables, cfg, jnp.zeros((1, 64, 310)))
-    with pytest.raises(ValueError, match="shorter than one token"):
-        vq.encode(variables, cfg, jnp.zeros((1, 3, 263)))
-    with pytest.raises(ValueError, match="END/PAD"):
-        vq.decode(variables, cfg, jnp.full((1, 5), 64, jnp.int32))  # 64 = this codebook's "END"
-    with pytest.raises(ValueError, match="integers"):
-        vq.decode(variables, cfg, jnp.zeros((1, 5), jnp.float32))
 
 
 def test_jit_equals_eager(tiny_263):

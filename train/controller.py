@@ -9,8 +9,7 @@ lr to lr_final over the run (over --steps, or over --minutes of wall time when n
 
 OUT holds: checkpoints/ (orbax CheckpointManager of {params, opt_state, step, elapsed_s}; a second run with
 the same OUT resumes from the latest one), config.json, metrics.jsonl (a JSON line per log: training losses;
-held-out metrics under "eval"), and at the end controller/ + controller.json (the parameter tree and its
-ControllerConfig, the layout convert.controller.load reads).
+held-out metrics under "eval"), and at the end controller/ (a component directory, t2mjax.components).
 Held-out metrics: num_eval_paths procedural paths of another seed with sparse-trajectory waypoints; per clip
 the waypoint error (m, frames after 0), heading error (deg, facing vs GT facing, all frames) and jitter
 (deg/frame of the facing); logged as median and mean over clips.
@@ -32,9 +31,10 @@ import optax
 import orbax.checkpoint as ocp
 from tqdm import tqdm
 
-from t2mjax import checkpoint
+from t2mjax import components
 from t2mjax import controller as ctrl
-from t2mjax.cli import positive_float, positive_int  # the CLI's own argument rules
+from t2mjax.argtypes import positive_float, positive_int
+from t2mjax.testing.configs import tiny_controller
 from train import data, losses, paths, waypoints
 
 LOSS_TERMS = ("path", "waypoint", "smooth", "arrive", "travel", "still")
@@ -102,7 +102,7 @@ def learning_rate(tcfg, progress):
 
 
 def initial_state(ccfg, tcfg):
-    params = ctrl.init_params(jax.random.PRNGKey(tcfg.seed), ccfg)
+    params = ctrl.init(jax.random.PRNGKey(tcfg.seed), ccfg)
     return {"params": params, "opt_state": make_optimizer(tcfg).init(params), "step": jnp.int32(0),
             "elapsed_s": jnp.float32(0.0)}
 
@@ -113,7 +113,7 @@ def make_train_step(ccfg, tcfg):
     T = tcfg.clip_frames
 
     def loss_fn(params, batch):
-        out = ctrl.rollout_padded(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T)
+        out = ctrl.rollout(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T)
         terms = losses.loss_terms(out, batch, ccfg, tcfg, T)
         return losses.total_loss(terms, tcfg), terms
 
@@ -137,7 +137,7 @@ def make_eval_fn(ccfg, tcfg):
 
     @jax.jit
     def evaluate(params, batch):
-        out = ctrl.rollout_padded(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T)
+        out = ctrl.rollout(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T)
         return losses.clip_metrics(out, batch, T)
 
     return evaluate
@@ -213,11 +213,9 @@ def _write_config(out_dir, ccfg, tcfg):
 
 
 def export(out_dir, ccfg, params):
-    """controller/ + controller.json: the layout convert.controller.load reads."""
-    checkpoint.save_tree(os.path.join(out_dir, "controller"), params, force=True)
-    with open(os.path.join(out_dir, "controller.json"), "w") as handle:
-        json.dump({"config": ccfg.to_dict(), "source": "train.controller",
-                   "num_parameters": ctrl.num_parameters(params)}, handle, indent=2)
+    """OUT/controller: the trained controller as a component directory (what bundles are assembled from)."""
+    meta = {"source": "train.controller", "num_parameters": ctrl.num_parameters(params)}
+    return components.save(os.path.join(out_dir, "controller"), "controller", params, ccfg, meta, force=True)
 
 
 def train(out_dir, ccfg, tcfg, minutes=None, steps=None, clips_dir=None, progress=True):
@@ -313,7 +311,7 @@ def _parse(argv):
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes and/or --steps")
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if f.type in (int, float)}
-    ccfg = ctrl.tiny_config(caption_dim=data.CAPTION_DIM) if args.tiny else ctrl.ControllerConfig()
+    ccfg = tiny_controller(caption_dim=data.CAPTION_DIM) if args.tiny else ctrl.ControllerConfig()
     return args, ccfg, TrainConfig(**values)
 
 

@@ -21,19 +21,10 @@ import jax
 import jax.numpy as jnp
 
 from t2mjax import angles, metrics
+from t2mjax.numerics import masked_mean, safe_norm
 
 JERK_UNIT = 0.01  # rad
 HUBER_ANGLE = 0.1  # rad
-
-
-def _masked_mean(values, mask):
-    mask = mask.astype(values.dtype)
-    return jnp.sum(values * mask) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
-def _safe_norm(vectors):
-    squared = jnp.sum(vectors * vectors, axis=-1)
-    return jnp.sqrt(squared + 1e-12)
 
 
 def _huber(x, width):
@@ -46,7 +37,7 @@ def gt_travel(path_BT2, fps, moving_speed):
     travel = angles.travel_heading(path_BT2)
     travel = jnp.concatenate([travel[:, :1], travel[:, :-1]], axis=1)
     steps = jnp.diff(path_BT2, axis=1)
-    speed = _safe_norm(steps) * fps
+    speed = safe_norm(steps) * fps
     speed = jnp.concatenate([speed[:, :1], speed], axis=1)
     return travel, speed > moving_speed
 
@@ -62,7 +53,7 @@ def _last_two_frames(waypoints_BK3, mask_BK):
 
 def loss_terms(out, batch, ccfg, tcfg, T):
     """{term: scalar} for a rollout `out` (controller.rollout_padded) against `batch` (path, facing, waypoints, mask)."""
-    P, head, delta, speed, turn = out["P"], out["head"], out["delta"], out["speed"], out["turn"]
+    P, head, delta, speed, turn = out.P, out.head, out.delta, out.speed, out.turn
     path, facing_gt = batch["path"], batch["facing"]
     waypoints, mask = batch["waypoints"], batch["mask"]
     frames = jnp.arange(P.shape[1])[None, :]
@@ -74,19 +65,19 @@ def loss_terms(out, batch, ccfg, tcfg, T):
     facing = head + delta
 
     terms = {}
-    terms["path"] = _masked_mean(_safe_norm(P - path), followed)
-    terms["waypoint"] = _masked_mean(metrics.path_errors(P, waypoints), mask & (waypoints[..., 0] > 0))
+    terms["path"] = masked_mean(safe_norm(P - path), followed)
+    terms["waypoint"] = masked_mean(metrics.path_errors(P, waypoints), mask & (waypoints[..., 0] > 0))
     jerk = jnp.diff(angles.wrap_angle(jnp.diff(facing, axis=1)), n=2, axis=1) / JERK_UNIT
-    terms["smooth"] = _masked_mean(jerk * jerk, in_clip[:, 3:])
-    distance_last = _safe_norm(P - last_target[:, None, :])
+    terms["smooth"] = masked_mean(jerk * jerk, in_clip[:, 3:])
+    distance_last = safe_norm(P - last_target[:, None, :])
     excess = jax.nn.relu(distance_last - tcfg.arrive_radius) / tcfg.arrive_radius
     hold = excess + (speed / ccfg.speed_scale) ** 2
     inside = jax.lax.stop_gradient(distance_last < tcfg.arrive_radius) & (frames >= previous[:, None]) & in_clip
     turn_units = turn / ccfg.max_turn_rate
-    terms["arrive"] = _masked_mean(hold, after & in_clip) + _masked_mean(turn_units ** 2, inside)
-    terms["travel"] = (_masked_mean(_huber(angles.wrap_angle(head - travel_gt), HUBER_ANGLE), moving & followed)
-                       + _masked_mean(_huber(angles.wrap_angle(facing - facing_gt), HUBER_ANGLE), followed))
-    terms["still"] = _masked_mean(turn_units ** 2, ~moving & in_clip)
+    terms["arrive"] = masked_mean(hold, after & in_clip) + masked_mean(turn_units ** 2, inside)
+    terms["travel"] = (masked_mean(_huber(angles.wrap_angle(head - travel_gt), HUBER_ANGLE), moving & followed)
+                       + masked_mean(_huber(angles.wrap_angle(facing - facing_gt), HUBER_ANGLE), followed))
+    terms["still"] = masked_mean(turn_units ** 2, ~moving & in_clip)
     return terms
 
 
@@ -96,7 +87,7 @@ def total_loss(terms, tcfg):
 
 def clip_metrics(out, batch, T):
     """Per clip [B]: waypoint error (m, frames > 0), heading error (deg, facing vs GT, all frames), jitter (deg/frame)."""
-    P, facing = out["P"][:, :T], (out["head"] + out["delta"])[:, :T]
+    P, facing = out.P[:, :T], (out.head + out.delta)[:, :T]
     waypoints, mask = batch["waypoints"], batch["mask"]
     return {
         "waypoint_error_m": metrics.waypoint_error(P, waypoints, mask & (waypoints[..., 0] > 0)),

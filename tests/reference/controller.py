@@ -64,7 +64,7 @@ class ReferenceController(nn.Module):
         dz = waypoints[..., 2] - position[:, 1:]
         c, s = torch.cos(head).unsqueeze(1), torch.sin(head).unsqueeze(1)
         dt = waypoints[..., 0] - t
-        distance = torch.sqrt(dx * dx + dz * dz + 1e-12)
+        distance = torch.sqrt(dx * dx + dz * dz)
         return torch.stack([(c * dx + s * dz) / self.position_scale, (c * dz - s * dx) / self.position_scale,
                             dt / self.fps, distance / torch.clamp(dt, min=1.0) / self.speed_scale], dim=-1)
 
