@@ -7,10 +7,11 @@ an environment without torch. Each subcommand's `run_*` function imports its lib
 import argparse
 import importlib
 import json
-import math
 import os
 import pathlib
 import sys
+
+from t2mjax import argtypes
 
 HUB_REPO_ID = "mpilligua/car-t2m-decoupled-v18"
 # What the published repository holds (model card, "Checkpoints"); CLIP is not in it.
@@ -34,54 +35,6 @@ class CommandUnavailable(RuntimeError):
     """The library function behind a subcommand is not in this build (or lacks an optional package)."""
 
 
-# ---------------------------------------------------------------- argument types (argparse `type=`)
-
-def positive_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
-    return value
-
-
-def seed_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {text!r}") from None
-    if not 0 <= value < 2 ** 32:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {value}")
-    return value
-
-
-def port_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"must be an integer in [1, 65535], got {text!r}")
-    return value
-
-
-def positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
-
-
-def caption_text(text):
-    if not text.strip():
-        raise argparse.ArgumentTypeError("must not be empty")
-    return text
-
-
 def _waypoints_type(text):
     from t2mjax import constraints  # numpy only; the parser and its rules live there
 
@@ -89,32 +42,6 @@ def _waypoints_type(text):
         return constraints.parse_waypoints(text)
     except ValueError as error:  # argparse already names the argument
         raise argparse.ArgumentTypeError(str(error).removeprefix("waypoints: ")) from None
-
-
-def _suffix(suffix):
-    def check(text):
-        if pathlib.Path(text).suffix.lower() != suffix:
-            raise argparse.ArgumentTypeError(f"must be a {suffix} file name, got {text!r}")
-        return text
-    return check
-
-
-def _existing_file(text):
-    if not os.path.isfile(text):
-        raise argparse.ArgumentTypeError(f"no such file: {text!r}")
-    return text
-
-
-def _existing_dir(text):
-    if not os.path.isdir(text):
-        raise argparse.ArgumentTypeError(f"no such directory: {text!r}")
-    return text
-
-
-def _existing_path(text):
-    if not os.path.exists(text):
-        raise argparse.ArgumentTypeError(f"no such file or directory: {text!r}")
-    return text
 
 
 def parse_jobs(path, default_frames=DEFAULT_FRAMES):
@@ -248,14 +175,14 @@ def run_setup(args):
 
 
 def run_generate(args):
-    generate = _library_function("t2mjax.engine", "generate_to_files", "generate")
+    generate = _library_function("t2mjax.outputs", "generate_to_files", "generate")
     generate(bundle_dir=args.bundle, caption=args.caption, waypoints=args.waypoints, frames=args.frames,
              seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units)
     return 0
 
 
 def run_batch(args):
-    generate_batch = _library_function("t2mjax.engine", "generate_batch_to_files", "batch")
+    generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
     generate_batch(bundle_dir=args.bundle, jobs=args.jobs_parsed, out_dir=args.out, batch_size=args.batch_size,
                    mp4=args.mp4, bvh=args.bvh, force=args.force)
     return 0
@@ -282,7 +209,7 @@ def run_demo(args):
 
 def _add_bundle(parser):
     default = os.environ.get(BUNDLE_ENV)
-    parser.add_argument("--bundle", type=_existing_dir, default=default, required=default is None,
+    parser.add_argument("--bundle", type=argtypes.existing_dir, default=default, required=default is None,
                         help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV})")
 
 
@@ -292,9 +219,9 @@ def build_parser():
 
     convert = commands.add_parser("convert", help="build a bundle from the published PyTorch files",
                                   description="Convert the published checkpoints (verifying their md5s) into a bundle.")
-    convert.add_argument("--assets", required=True, type=_existing_dir,
+    convert.add_argument("--assets", required=True, type=argtypes.existing_dir,
                          help="folder with ctrl_head_v18/, GPT_t2m_window_walkjog_v1/, vqvae.pth, bones_stats/")
-    convert.add_argument("--clip", required=True, type=_existing_path,
+    convert.add_argument("--clip", required=True, type=argtypes.existing_path,
                          help="OpenAI CLIP ViT-B-32.pt, or a transformers openai/clip-vit-base-patch32 folder")
     convert.add_argument("--out", required=True, help="bundle directory to create")
     convert.add_argument("--force", action="store_true", help="replace an existing bundle")
@@ -305,36 +232,36 @@ def build_parser():
                                 description="Fetch the published files from the Hugging Face hub into --assets; "
                                             "with --clip and --out, convert them into a bundle.")
     setup.add_argument("--assets", required=True, help="folder to download into")
-    setup.add_argument("--clip", type=_existing_path, help="CLIP checkpoint for the conversion step")
+    setup.add_argument("--clip", type=argtypes.existing_path, help="CLIP checkpoint for the conversion step")
     setup.add_argument("--out", help="bundle directory to create after downloading")
     setup.add_argument("--force", action="store_true", help="replace an existing bundle")
     setup.add_argument("--repo-id", default=HUB_REPO_ID, help=f"hub repository (default {HUB_REPO_ID})")
-    setup.add_argument("--timeout", type=positive_float, default=10.0, help="seconds to wait for the hub (default 10)")
+    setup.add_argument("--timeout", type=argtypes.positive_float, default=10.0, help="seconds to wait for the hub (default 10)")
     setup.set_defaults(run=run_setup, command_parser=setup)
 
     generate = commands.add_parser("generate", help="one caption and path -> clip.npz (+ mp4/gif/bvh)",
                                    description="Generate one motion along waypoints.")
     _add_bundle(generate)
-    generate.add_argument("--caption", required=True, type=caption_text, help="text prompt")
+    generate.add_argument("--caption", required=True, type=argtypes.caption_text, help="text prompt")
     generate.add_argument("--waypoints", type=_waypoints_type, default=None,
                           help="'frame,x,z;...' in frames and metres, e.g. '0,0,0;100,1.5,4;199,0,8'")
-    generate.add_argument("--frames", type=positive_int, default=DEFAULT_FRAMES,
+    generate.add_argument("--frames", type=argtypes.positive_int, default=DEFAULT_FRAMES,
                           help=f"number of frames T at 30 fps (default {DEFAULT_FRAMES})")
-    generate.add_argument("--seed", type=seed_int, default=0, help="PRNG seed (default 0)")
-    generate.add_argument("--out", required=True, type=_suffix(".npz"), help="output clip .npz")
-    generate.add_argument("--mp4", type=_suffix(".mp4"), help="also render an .mp4")
-    generate.add_argument("--gif", type=_suffix(".gif"), help="also render a .gif")
-    generate.add_argument("--bvh", type=_suffix(".bvh"), help="also export a .bvh")
+    generate.add_argument("--seed", type=argtypes.seed_int, default=0, help="PRNG seed (default 0)")
+    generate.add_argument("--out", required=True, type=argtypes.suffix(".npz"), help="output clip .npz")
+    generate.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="also render an .mp4")
+    generate.add_argument("--gif", type=argtypes.suffix(".gif"), help="also render a .gif")
+    generate.add_argument("--bvh", type=argtypes.suffix(".bvh"), help="also export a .bvh")
     generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
     generate.set_defaults(run=run_generate, command_parser=generate)
 
     batch = commands.add_parser("batch", help="many jobs from a .jsonl file, batched",
                                 description="Run every job of a .jsonl file (one JSON object per line: caption, "
                                             "waypoints, frames, seed, name) in jitted batches.")
-    batch.add_argument("jobs", type=_existing_file, help="jobs .jsonl")
+    batch.add_argument("jobs", type=argtypes.existing_file, help="jobs .jsonl")
     _add_bundle(batch)
     batch.add_argument("--out", required=True, help="output directory (one <name>.npz per job)")
-    batch.add_argument("--batch-size", type=positive_int, default=None, help="jobs per jitted call (default: engine's)")
+    batch.add_argument("--batch-size", type=argtypes.positive_int, default=None, help="jobs per jitted call (default: engine's)")
     batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
     batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
     batch.add_argument("--force", action="store_true", help="replace existing outputs")
@@ -342,9 +269,9 @@ def build_parser():
 
     render = commands.add_parser("render", help="clip.npz -> mp4/gif",
                                  description="Render a clip written by `t2mjax generate`.")
-    render.add_argument("clip", type=_existing_file, help="clip .npz")
-    render.add_argument("--mp4", type=_suffix(".mp4"), help="output .mp4 (default: the clip's name with .mp4)")
-    render.add_argument("--gif", type=_suffix(".gif"), help="output .gif")
+    render.add_argument("clip", type=argtypes.existing_file, help="clip .npz")
+    render.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="output .mp4 (default: the clip's name with .mp4)")
+    render.add_argument("--gif", type=argtypes.suffix(".gif"), help="output .gif")
     render.set_defaults(run=run_render, command_parser=render)
 
     train = commands.add_parser("train", help="train a component with optax",
@@ -357,12 +284,16 @@ def build_parser():
     demo = commands.add_parser("demo", help="interactive viewer (viser)",
                                description="Serve an interactive demo: type a caption, drag waypoints.")
     # Unlike the other commands, a bundle is optional: without one the demo runs on the synthetic bundle.
-    demo.add_argument("--bundle", type=_existing_dir, default=os.environ.get(BUNDLE_ENV),
+    demo.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
                       help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV}, else the synthetic "
                            f"bundle of random weights)")
     demo.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    demo.add_argument("--port", type=port_int, default=8081, help="port (default 8081, the published demo's)")
+    demo.add_argument("--port", type=argtypes.port_int, default=8081, help="port (default 8081, the published demo's)")
     demo.set_defaults(run=run_demo, command_parser=demo)
+
+    from t2mjax.data.cli import add_data_commands  # argparse only; jax loads inside its run functions
+
+    add_data_commands(commands)
     return parser
 
 

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import constraints, pipeline
+from t2mjax import buckets, constraints
 from t2mjax.engine import Engine
 from tests.synthetic_assets import session_bundle
 
@@ -54,7 +54,7 @@ def _waypoints(rng, T, count, reach):
 
 
 def _buckets(engine):
-    return sorted({pipeline.frame_bucket(T, engine.max_frames) for T in range(T_RANGE[0], T_RANGE[1] + 1)})
+    return sorted({buckets.frame_bucket(T, engine.max_frames) for T in range(T_RANGE[0], T_RANGE[1] + 1)})
 
 
 def test_fifty_generations_within_the_buckets_compile_nothing(engine, events):

@@ -11,6 +11,7 @@ import pytest
 
 from t2mjax import constraints, controller, gpt, pipeline
 from t2mjax.engine import Engine
+from tests.engine_helpers import make_standing
 
 FRAMES = 200
 CAPTION, NEW_CAPTION = "a person walks", "a person jogs"
@@ -42,7 +43,7 @@ def _continue(engine, clip, frame, seed=1, offsets=OFFSETS):
 
 def _consumed(clip, frame):
     """Body tokens the clip had shown by `frame`: the one under body frame tau and all before it."""
-    return int(math.ceil(float(clip.tau[frame]) / gpt.FRAMES_PER_TOKEN))
+    return int(math.ceil(float(clip.tau[frame]) / 4))  # 4 body frames per token
 
 
 def test_the_past_is_kept_and_the_join_starts_where_the_clip_stands(engine, clip):
@@ -87,7 +88,7 @@ def test_the_body_continues_the_tokens_it_had_consumed_under_the_new_caption(eng
     end = max(consumed, window)
     assert (frame == 12) == (consumed < window)
     np.testing.assert_array_equal(joined.tokens[:end], clip.tokens[:end])
-    expected = gpt.continue_sample(engine.params["gpt"], engine.configs["gpt"], feature[None],
+    expected = gpt.continue_sample(engine.bundle.variables("gpt"), engine.configs["gpt"], feature[None],
                                    jnp.asarray(clip.tokens[end - window:end][None]), window,
                                    jax.random.fold_in(jnp.asarray(key), 0), engine.spec(256).options(first, first))
     np.testing.assert_array_equal(joined.tokens[end:end + first], np.asarray(expected.ids[0]))
@@ -98,9 +99,9 @@ def test_the_body_continues_the_tokens_it_had_consumed_under_the_new_caption(eng
     start, heading = clip.features[frame, [0, 2]][None], clip.head[frame][None]
     path = {}
     for name, condition in (("new", feature[None]), ("old", engine.encode([CAPTION]))):
-        P, head, _ = controller.rollout(engine.params["controller"], engine.configs["controller"], condition,
-                                        rows[None], mask[None], NEW_FRAMES, start=start, start_heading=heading)
-        path[name] = np.asarray(P[0])
+        out = controller.rollout(engine.bundle.variables("controller"), engine.configs["controller"], condition,
+                                 rows[None], mask[None], NEW_FRAMES, start_B2=start, start_heading_B=heading)
+        path[name] = np.asarray(out.P[0, :NEW_FRAMES])
     np.testing.assert_allclose(joined.path[frame:], path["new"], atol=1e-5, rtol=0)
     assert np.abs(path["new"] - path["old"]).max() > 1e-3
 
@@ -136,10 +137,7 @@ def test_no_recompilation_across_frames_and_waypoint_counts(engine, clip):
 def test_a_standing_continuation_gets_the_follow_up_rounds(tiny_bundle, clip):
     # Std 0 on root x / z: the decoded body never leaves its spot, so its travel is only the time term.
     standing = Engine.load(tiny_bundle["bundle"])
-    active = list(standing.active_dims)
-    std = np.asarray(standing.stats["Std"]).copy()
-    std[[active.index(0), active.index(2)]] = 0.0
-    standing.stats = dict(standing.stats, Std=jax.device_put(jnp.asarray(std), standing._replicated))
+    make_standing(standing)
     joined = _continue(standing, clip, 90)
     assert joined.follow_up_rounds == clip.follow_up_rounds + pipeline.FOLLOW_UP_ROUNDS
     assert 90 < joined.valid_len < 90 + NEW_FRAMES

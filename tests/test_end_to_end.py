@@ -10,7 +10,6 @@ import os
 import imageio.v2 as imageio
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from t2mjax import bvh, cli, clip, constraints, controller, kinematics, motion, tokenizer
 from t2mjax.engine import Engine
@@ -55,9 +54,9 @@ def test_generate_cli_npz_mp4_bvh(tiny_bundle, tmp_path):
     # The controller alone, called directly: the clip's root must sit on its path.
     engine = Engine.load(tiny_bundle["bundle"])
     cfg = engine.configs["controller"]
-    feature = clip.encode_text(engine.clip_params, engine.configs["clip"], tokenizer.tokenize([CAPTION]))
+    feature = clip.encode_text(engine.bundle.variables("clip"), engine.configs["clip"], tokenizer.tokenize([CAPTION]))
     rows, mask = constraints.parse_waypoints(WAYPOINTS).to_arrays(FRAMES, 3)
-    P, head, delta = controller.rollout(engine.params["controller"], cfg, feature, rows[None], mask[None], FRAMES)
+    P = controller.rollout(engine.bundle.variables("controller"), cfg, feature, rows[None], mask[None], FRAMES).P[:, :FRAMES]
     np.testing.assert_allclose(data["controller_path"], P[0], atol=1e-5, rtol=0)
     np.testing.assert_allclose(features[:valid, [0, 2]], P[0, :valid], atol=1e-5, rtol=0)
     np.testing.assert_allclose(joints, np.asarray(motion.features_to_joints(jnp.asarray(features))), atol=1e-5, rtol=0)

@@ -8,14 +8,14 @@ import subprocess
 import sys
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from convert.build_bundle import build_bundle
-from t2mjax import constraints, motion, pipeline, warp
+from t2mjax import buckets, constraints, motion, pipeline, warp
 from t2mjax.engine import Engine
 from tests.conftest import REPO
+from tests.engine_helpers import make_standing
 
 # One batch used by the compile test and the multi-device test (4 rows: one per forced device).
 CAPTIONS = ["a person walks forward", "a person jogs", "someone walks in a circle", "a person walks forward"]
@@ -42,12 +42,12 @@ def _check_body_length_rule(clips, lengths):
 
 
 def test_buckets():
-    assert [pipeline.frame_bucket(t, 600) for t in (1, 20, 64, 65, 200, 256, 257, 600)] == [64, 64, 64, 128, 256,
+    assert [buckets.frame_bucket(t, 600) for t in (1, 20, 64, 65, 200, 256, 257, 600)] == [64, 64, 64, 128, 256,
                                                                                              256, 400, 600]
-    assert pipeline.frame_bucket(100, 100) == 100 and pipeline.frame_bucket(70, 100) == 100
-    assert [pipeline.waypoint_bucket(k, 300) for k in (1, 16, 17, 300)] == [16, 16, 64, 300]
-    assert [pipeline.batch_bucket(b, 1) for b in (1, 2, 3, 5)] == [1, 2, 4, 8]
-    assert [pipeline.batch_bucket(b, 4) for b in (1, 3, 4, 5)] == [4, 4, 4, 8]
+    assert buckets.frame_bucket(100, 100) == 100 and buckets.frame_bucket(70, 100) == 100
+    assert [buckets.waypoint_bucket(k, 300) for k in (1, 16, 17, 300)] == [16, 16, 64, 300]
+    assert [buckets.batch_bucket(b, 1) for b in (1, 2, 3, 5)] == [1, 2, 4, 8]
+    assert [buckets.batch_bucket(b, 4) for b in (1, 3, 4, 5)] == [4, 4, 4, 8]
 
 
 def test_batch_shapes_and_root_on_path(batch_result):
@@ -95,7 +95,7 @@ def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp
         "assert len(jax.devices()) == 4, jax.devices()\n"
         "args = json.loads(sys.argv[1])\n"
         "engine = Engine.load(args['bundle'])\n"
-        "assert engine.mesh.devices.size == 4\n"
+        "assert engine.sharding.count == 4\n"
         "clips = engine.generate(args['captions'], [constraints.parse_waypoints(t) for t in args['waypoints']],\n"
         "                        args['lengths'], jax.random.PRNGKey(args['seed']))\n"
         "np.savez(args['out'], **{f'{name}{i}': getattr(c, name) for i, c in enumerate(clips)\n"
@@ -118,10 +118,7 @@ def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp
 def test_a_standing_body_gets_every_follow_up_round(tiny_bundle):
     # Std 0 on root x / z: the decoded body never leaves its spot, so its travel is only the A-warp's time term.
     engine = Engine.load(tiny_bundle["bundle"])
-    active = list(engine.active_dims)
-    std = np.asarray(engine.stats["Std"]).copy()
-    std[[active.index(0), active.index(2)]] = 0.0
-    engine.stats = dict(engine.stats, Std=jax.device_put(jnp.asarray(std), engine._replicated))
+    make_standing(engine)
     waypoints = constraints.parse_waypoints("0,0,0;100,1.5,4;199,0,8")
     result = engine.generate(["a person walks"], [waypoints], 200, jax.random.PRNGKey(0))[0]
     spec = engine.spec(256)

@@ -294,9 +294,9 @@ def export_clip(clip, kind, out_path):
         staging.replace(out_path)
         return out_path, f"{out_path.name}: {clip.num_frames} frames, {len(clip.segments)} segment(s)"
     if kind == "bvh":
-        from t2mjax import engine
+        from t2mjax import outputs
 
-        deviation = engine.write_bvh_for(out_path, clip.features, clip.joints, fps=clip.fps)
+        deviation = outputs.write_bvh_for(out_path, clip.features, clip.joints, fps=clip.fps)
         return out_path, (f"{out_path.name}: rotation-driven pose, {deviation:.3g} m from the generated joint "
                           f"positions")
     from t2mjax import render
