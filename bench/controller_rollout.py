@@ -1,9 +1,9 @@
 """Benchmark (not a test): a 200-frame controller rollout, jitted JAX scan vs the PyTorch reference's Python loop.
 
-    .venv/bin/python bench/controller_rollout.py [--runs 7] [--batches 1 256] [--out FILE.json]
+    .venv/bin/python -m bench.controller_rollout [--runs 7] [--batches 1 256] [--out FILE.json]
 
 Same weights in both (the reference's random init, converted); fp32 on CPU; sparse waypoints (every 30 frames).
-JAX is timed on `controller.rollout` (input checks + one jitted scan of 200 steps; the compile is a warm-up
+JAX is timed on `controller.rollout` (one jitted scan of 200 steps; the compile is a warm-up
 call) and, for reference, with the default scan length cfg.max_frames (300). Reported: the median of --runs
 timed calls after one warm-up, in ms, and rollouts per second. The machine may be shared: the JSON records the
 load average. Published: 179.7 ms per rollout (A100, batch 1, one frame at a time from Python).
@@ -19,12 +19,13 @@ import jax
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from bench.timing import measure  # noqa: E402
-from convert.controller import params_from_state_dict  # noqa: E402
-from t2mjax import controller as ctrl  # noqa: E402
-from tests.reference.controller import ReferenceController  # noqa: E402
+from bench.timing import measure
+from convert.controller import params_from_state_dict
+from t2mjax import controller as ctrl
+from tests.reference.controller import ReferenceController
+
+rollout = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))
 
 T = 200
 
@@ -65,7 +66,7 @@ def main(argv=None):
         caption, waypoints, mask = sparse_inputs(cfg, batch)
 
         def jax_rollout(num_steps):
-            return lambda: jax.block_until_ready(ctrl.rollout(params, cfg, caption, waypoints, mask, T, num_steps=num_steps))
+            return lambda: jax.block_until_ready(rollout(params, cfg, caption, waypoints, mask, T, num_steps=num_steps))
 
         tensors = (torch.tensor(caption), torch.tensor(waypoints), torch.tensor(mask))
         jax_ms, jax_all = median_ms(jax_rollout(T), args.runs)

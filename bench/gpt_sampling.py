@@ -6,7 +6,7 @@ prefix recomputed at every step. t2mjax runs greedy and plain multinomial at sev
 min_tokens = 50 so every row produces 50 tokens. Compilation is excluded (one warm-up call); each figure is
 the median of --runs timed calls. Prints JSON.
 
-    .venv/bin/python bench/gpt_sampling.py [--runs 5] [--batches 1,32,256] [--reference-runs 3]
+    .venv/bin/python -m bench.gpt_sampling [--runs 5] [--batches 1,32,256] [--reference-runs 3]
         [--torch-threads N] [--out F]
 """
 
@@ -14,17 +14,15 @@ import argparse
 import json
 import os
 import platform
-import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
+import jax
+import numpy as np
 
-from bench.timing import measure  # noqa: E402
-from t2mjax import gpt  # noqa: E402
-from t2mjax.sampling import SamplerOptions  # noqa: E402
+from bench.timing import measure
+from t2mjax import gpt
+from t2mjax.sampling import SamplerOptions
 
 TOKENS = 50
 

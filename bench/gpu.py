@@ -1,6 +1,6 @@
 """The benchmark on a GPU, in one file: the same table as bench/run.py, absolute times on the GPU.
 
-    python bench/gpu.py [--quick] [--batches 1,32,256,1024] [--workdir /tmp/t2mjax-bench] [--out-dir bench]
+    python -m bench.gpu [--quick] [--batches 1,32,256,1024] [--workdir /tmp/t2mjax-bench] [--out-dir bench]
 
 writes bench/results_gpu.json and bench/RESULTS_GPU.md. Run it from the repository root on a machine whose jax
 sees a CUDA device (it stops otherwise). Everything but the device choices is bench/run.py's: the same
@@ -25,7 +25,6 @@ import types
 os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 
 def _ftfy_fallback():

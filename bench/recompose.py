@@ -6,13 +6,12 @@ smooth head/delta, one per batch item. Prints median wall time per call over --r
 on the first batch items, and the machine's load average (timings on a shared machine are noisy).
 The published figure to compare with: recompose 7.8 ms (A100, batch 1, 200 frames).
 
-    .venv/bin/python bench/recompose.py [--clip 05_root_path] [--frames 200] [--batches 1 256] [--repeats 20]
+    .venv/bin/python -m bench.recompose [--clip 05_root_path] [--frames 200] [--batches 1 256] [--repeats 20]
 """
 
 import argparse
 import os
 import pathlib
-import sys
 import time
 
 import jax
@@ -20,11 +19,10 @@ import jax.numpy as jnp
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from bench.timing import measure  # noqa: E402
-from t2mjax import motion, warp  # noqa: E402
-from tests.reference.recompose_np import recompose_reference  # noqa: E402
+from bench.timing import measure
+from t2mjax import motion, warp
+from tests.reference.recompose_np import recompose_reference
 
 SHARED = pathlib.Path(os.environ.get("T2MJAX_SHARED", REPO.parent / "shared"))
 

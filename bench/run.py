@@ -1,7 +1,7 @@
 """The benchmark, in one command: t2mjax against the PyTorch eager pipeline, stage by stage and end to end,
 on this machine's CPU, with the same random weights at the released sizes, in one run.
 
-    .venv/bin/python bench/run.py [--quick] [--batches 1,32,256] [--workdir DIR] [--wait-load 2.0 --wait-s 600]
+    .venv/bin/python -m bench.run [--quick] [--batches 1,32,256] [--workdir DIR] [--wait-load 2.0 --wait-s 600]
 
 writes bench/results.json and bench/RESULTS.md (the README includes the table). About 3 minutes with
 --quick on an idle 2-core CPU, longer without.
@@ -42,7 +42,6 @@ import sys
 import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 # torch's OpenMP threads spin-wait by default: on a machine whose cores are shared, a spinning thread whose
 # partner was descheduled stalls every parallel region (a 51-position GPT forward went from ~60 ms to
 # ~1.3 s at 2 threads under a load of 4). Passive waiting removes that without slowing the idle case much.
@@ -56,7 +55,7 @@ import torch  # noqa: E402
 from bench.controller_rollout import sparse_inputs  # noqa: E402
 from bench.timing import PeakRSS, machine, measure, measure_interleaved  # noqa: E402
 from bench.torch_pipeline import TorchPipeline  # noqa: E402
-from t2mjax import clip, constraints, gpt, pipeline, tokenizer, vq, warp  # noqa: E402
+from t2mjax import buckets, clip, constraints, gpt, pipeline, tokenizer, vq, warp  # noqa: E402
 from t2mjax import controller as ctrl  # noqa: E402
 from t2mjax.engine import Engine  # noqa: E402
 from t2mjax.sampling import SamplerOptions  # noqa: E402
@@ -170,6 +169,7 @@ class Bench:
         self.budget = 8.0 if args.quick else 30.0
         self.vq_decode = jax.jit(vq.decode, static_argnums=1)
         self.recompose = jax.jit(warp.recompose, static_argnames=("face_sign", "fps"))
+        self.rollout = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))
 
     def runs_for(self, batch):
         # Batch-1 calls take well under a second, and this machine's neighbours make single calls swing by
@@ -181,12 +181,12 @@ class Bench:
     def inputs(self, batch):
         """Shared inputs: token ids, caption features, waypoints, the paths, a body to recompose."""
         ids = tokenizer.tokenize(captions_for(batch, "stage"))
-        feats = np.asarray(clip.encode_text(self.engine.clip_params, self.cfg["clip"], ids))
+        feats = np.asarray(clip.encode_text(self.engine.captions.variables, self.cfg["clip"], ids))
         _, waypoints, mask = sparse_inputs(self.cfg["controller"], batch)
-        P, head, delta = (np.asarray(x) for x in ctrl.rollout(self.engine.params["controller"], self.cfg["controller"],
-                                                             feats, waypoints, mask, T, num_steps=T))
+        out = self.rollout(self.engine.weights.controller, self.cfg["controller"], feats, waypoints, mask, T, num_steps=T)
+        P, head, delta = (np.asarray(x) for x in (out.P, out.head, out.delta))
         codes = np.random.default_rng(batch).integers(0, self.cfg["vq"].nb_code, size=(batch, TOKENS)).astype(np.int32)
-        body = self.torch.body(np.asarray(self.vq_decode(self.engine.params["vq"], self.cfg["vq"], jnp.asarray(codes))))
+        body = self.torch.body(np.asarray(self.vq_decode(self.engine.weights.vq, self.cfg["vq"], jnp.asarray(codes))))
         return dict(ids=ids, feats=feats, waypoints=waypoints, mask=mask, P=P, head=head, delta=delta, codes=codes,
                     body=body)
 
@@ -197,11 +197,11 @@ class Bench:
         fs, fps = float(e.layout["face_sign"]), float(e.layout["fps"])
         body, P, head, delta = (jnp.asarray(x[k]) for k in ("body", "P", "head", "delta"))
         calls = {
-            "clip_text": lambda: clip.encode_text(e.clip_params, cfg["clip"], x["ids"]).block_until_ready(),
-            "controller": lambda: jax.block_until_ready(ctrl.rollout(e.params["controller"], cfg["controller"], x["feats"],
+            "clip_text": lambda: clip.encode_text(e.captions.variables, cfg["clip"], x["ids"]).block_until_ready(),
+            "controller": lambda: jax.block_until_ready(self.rollout(e.weights.controller, cfg["controller"], x["feats"],
                                                                      x["waypoints"], x["mask"], T, num_steps=T)),
-            "gpt_sampling": lambda: jax.block_until_ready(gpt.sample(e.params["gpt"], cfg["gpt"], x["feats"], key, options)),
-            "vq_decode": lambda: self.vq_decode(e.params["vq"], cfg["vq"], jnp.asarray(x["codes"])).block_until_ready(),
+            "gpt_sampling": lambda: jax.block_until_ready(gpt.sample(e.weights.gpt, cfg["gpt"], x["feats"], key, options)),
+            "vq_decode": lambda: self.vq_decode(e.weights.vq, cfg["vq"], jnp.asarray(x["codes"])).block_until_ready(),
             "recompose": lambda: jax.block_until_ready(self.recompose(body, P, head, delta, face_sign=fs, fps=fps)),
         }
         out = {}
@@ -256,7 +256,7 @@ class Bench:
         """New captions -> tokenize -> CLIP -> pipeline.first_pass_jit (controller, GPT, VQ, recompose): the
         engine's single jitted pass without its follow-up rounds, the same work as the PyTorch pipeline's."""
         e = self.engine
-        spec = e.spec(pipeline.frame_bucket(T, e.max_frames))
+        spec = e.spec(buckets.frame_bucket(T, e.max_frames))
         waypoints_d, mask_d = pipeline_waypoints(e, waypoints, mask)
         T_B = jnp.full((batch,), T, jnp.int32)
         key = jax.random.PRNGKey(1)
@@ -264,13 +264,13 @@ class Bench:
 
         def call():
             ids = tokenizer.tokenize(captions_for(batch, f"pass{next(counter)}"))
-            feats = clip.encode_text(e.clip_params, self.cfg["clip"], ids)
-            return jax.block_until_ready(pipeline.first_pass_jit(spec, e.params, e.stats, feats, waypoints_d, mask_d,
-                                                                 T_B, key))
+            feats = clip.encode_text(e.captions.variables, self.cfg["clip"], ids)
+            request = pipeline.Request(feats, waypoints_d, mask_d, T_B)
+            return jax.block_until_ready(pipeline.first_pass_jit(spec, e.weights, request, key))
 
         out = call()
-        return call, {"valid_len_mean": float(np.mean(np.asarray(out["valid_len"]))),
-                      "needs_more_fraction": float(np.mean(np.asarray(out["needs_more"])))}
+        return call, {"valid_len_mean": float(np.mean(np.asarray(out.valid_len))),
+                      "needs_more_fraction": float(np.mean(np.asarray(out.needs_more)))}
 
     def torch_end_to_end(self, waypoints, mask):
         counter = iter(range(10 ** 6))
@@ -310,46 +310,48 @@ class Bench:
         skipped), the body GPT limited to ceil(T / 4) tokens per row, the VQ decode of those tokens, recompose.
         """
         e, cfg = self.engine, self.cfg
-        spec = e.spec(pipeline.frame_bucket(T, e.max_frames))
-        params, stats = e.params, e.stats
+        spec = e.spec(buckets.frame_bucket(T, e.max_frames))
+        weights = e.weights
         feats = jnp.asarray(x["feats"])
         waypoints, mask = pipeline_waypoints(e, x["waypoints"], x["mask"])
         T_B = jnp.full((batch,), T, jnp.int32)
+        request = pipeline.Request(feats, waypoints, mask, T_B)
+        start_tau = jnp.zeros((batch,), jnp.float32)
         key = jax.random.PRNGKey(1)
         options = spec.options(spec.first_tokens, spec.first_tokens)
 
-        controller_fn = jax.jit(lambda p, f, w, m, t: pipeline.controller_paths(spec, p, f, w, m, t))
-        gpt_fn = jax.jit(lambda p, f, k, t: gpt.sample(p, spec.gpt, f, k, options, limits_B=pipeline.tokens_for(spec, t)))
-        paths = controller_fn(params["controller"], feats, waypoints, mask, T_B)
-        sampled = gpt_fn(params["gpt"], feats, key, T_B)
+        controller_fn = jax.jit(lambda w, r: pipeline.controller_paths(spec, w, r))
+        gpt_fn = jax.jit(lambda v, f, k, t: gpt.sample(v, spec.gpt, f, k, options, limits_B=pipeline.tokens_for(spec.vq, t)))
+        paths = controller_fn(weights, request)
+        sampled = gpt_fn(weights.gpt, feats, key, T_B)
         tokens = int(np.max(np.asarray(sampled.lengths)))
-        decode_fn = jax.jit(lambda v, s, i, n: pipeline.decode_body(spec, v, s, i, n))
-        body, frames = decode_fn(params["vq"], stats, sampled.ids, sampled.lengths)
-        place_fn = jax.jit(lambda b, n, P, h, d, t: pipeline.place_on_path(spec, b, n, P, h, d, t))
+        decode_fn = jax.jit(lambda w, i, n: pipeline.decode_body(spec, w, i, n))
+        body, frames = decode_fn(weights, sampled.ids, sampled.lengths)
+        place_fn = jax.jit(lambda b, n, P, h, d, t, s: pipeline.place_on_path(spec, b, n, P, h, d, t, s))
 
         pieces = {
-            "clip_text": (lambda: clip.encode_text(e.clip_params, cfg["clip"], x["ids"]).block_until_ready()),
-            "controller": (lambda: jax.block_until_ready(controller_fn(params["controller"], feats, waypoints, mask, T_B))),
-            "gpt_sampling": (lambda: jax.block_until_ready(gpt_fn(params["gpt"], feats, key, T_B))),
-            "vq_decode": (lambda: jax.block_until_ready(decode_fn(params["vq"], stats, sampled.ids, sampled.lengths))),
-            "recompose": (lambda: jax.block_until_ready(place_fn(body, frames, *paths, T_B))),
+            "clip_text": (lambda: clip.encode_text(e.captions.variables, cfg["clip"], x["ids"]).block_until_ready()),
+            "controller": (lambda: jax.block_until_ready(controller_fn(weights, request))),
+            "gpt_sampling": (lambda: jax.block_until_ready(gpt_fn(weights.gpt, feats, key, T_B))),
+            "vq_decode": (lambda: jax.block_until_ready(decode_fn(weights, sampled.ids, sampled.lengths))),
+            "recompose": (lambda: jax.block_until_ready(place_fn(body, frames, *paths, T_B, start_tau))),
         }
         runs = self.runs_for(batch)
         times = {name: measure(call, runs=runs, warmup=1, budget_s=self.budget) for name, call in pieces.items()}
 
         # What clip.encode_text runs: the batch padded to its bucket, the ids cut to the context bucket.
-        context = clip.context_bucket(cfg["clip"], int(np.max(np.argmax(x["ids"], axis=-1))))
-        ids_run = np.pad(x["ids"][:, :context], ((0, clip.batch_bucket(batch) - batch), (0, 0)))
+        context = buckets.context_bucket(int(np.max(np.argmax(x["ids"], axis=-1))), cfg["clip"].context_length)
+        ids_run = np.pad(x["ids"][:, :context], ((0, buckets.power_of_two(batch) - batch), (0, 0)))
         gpt_flops, gpt_bytes = gpt_counts(spec.gpt, batch, tokens)
-        ctrl_flops, ctrl_bytes = controller_counts(params["controller"], batch, T)
+        ctrl_flops, ctrl_bytes = controller_counts(weights.controller, batch, T)
         counts = {
-            "clip_text": xla_counts(lambda p, i: clip._encode_text_bucket(p, cfg["clip"], i), e.clip_params, ids_run),
+            "clip_text": xla_counts(lambda p, i: clip._encode(p, cfg["clip"], i), e.captions.variables, ids_run),
             "controller": (ctrl_flops, ctrl_bytes),
             "gpt_sampling": (gpt_flops, gpt_bytes),
-            "vq_decode": xla_counts(lambda v, s, i, n: pipeline.decode_body(spec, v, s, i, n), params["vq"], stats,
-                                    sampled.ids, sampled.lengths),
-            "recompose": xla_counts(lambda b, n, P, h, d, t: pipeline.place_on_path(spec, b, n, P, h, d, t),
-                                    body, frames, *paths, T_B),
+            "vq_decode": xla_counts(lambda w, i, n: pipeline.decode_body(spec, w, i, n), weights, sampled.ids,
+                                    sampled.lengths),
+            "recompose": xla_counts(lambda b, n, P, h, d, t, s: pipeline.place_on_path(spec, b, n, P, h, d, t, s),
+                                    body, frames, *paths, T_B, start_tau),
         }
         total = sum(times[name]["median_ms"] for name in STAGES)
         stages = {}
@@ -378,7 +380,7 @@ class Bench:
 
 def pipeline_waypoints(engine, waypoints_BK3, mask_BK):
     """The waypoints padded to the engine's waypoint bucket, as Engine.generate pads them."""
-    count = pipeline.waypoint_bucket(waypoints_BK3.shape[1], engine.max_waypoints)
+    count = buckets.waypoint_bucket(waypoints_BK3.shape[1], engine.max_waypoints)
     batch = waypoints_BK3.shape[0]
     w = np.zeros((batch, count, 3), np.float32)
     m = np.zeros((batch, count), bool)
@@ -563,7 +565,7 @@ def main(argv=None, script="run.py", extra=None):
         "versions": {"jax": jax.__version__, "torch": torch.__version__, "numpy": np.__version__},
         "jax_devices": [str(d) for d in jax.devices()], "peaks": peaks,
         "configs": {name: cfg.to_dict() for name, cfg in engine.configs.items()},
-        "controller_parameters": int(ctrl.num_parameters(engine.params["controller"])),
+        "controller_parameters": int(ctrl.num_parameters(engine.weights.controller)),
         "stages": {str(b): v for b, v in stage_results.items()},
         "end_to_end": {str(b): v for b, v in e2e.items()},
         "profile": profiles, "goals": goals, "published_a100_ms": PUBLISHED_A100_MS,

@@ -1,6 +1,6 @@
 """Benchmark (not a test): VQ-VAE decode of N tokens, jitted JAX against the PyTorch reference, same weights.
 
-    .venv/bin/python bench/vq_decode.py [--tokens 50] [--batches 1,32,256] [--runs 5] [--out result.json]
+    .venv/bin/python -m bench.vq_decode [--tokens 50] [--batches 1,32,256] [--runs 5] [--out result.json]
 
 Random weights at the released sizes (310-d, width 512, 512 codes). Per batch size: median / min wall time
 of `--runs` calls after warm-up for torch eager (no_grad), JAX `decode` (jit, exact length) and JAX
@@ -21,12 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 import torch
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from bench.timing import measure  # noqa: E402
-from convert.vq import convert_state_dict  # noqa: E402
-from t2mjax import vq  # noqa: E402
-from tests.reference.vq import ReferenceVQVAE  # noqa: E402
+from bench.timing import measure
+from convert.vq import convert_state_dict
+from t2mjax import buckets, vq
+from tests.reference.vq import ReferenceVQVAE
 
 
 def main(argv=None):
@@ -48,7 +47,7 @@ def main(argv=None):
     variables = jax.device_put(variables)
     decode = jax.jit(vq.decode, static_argnums=1)
     decode_padded = jax.jit(vq.decode_padded, static_argnums=1)
-    bucket = vq.bucket_tokens(args.tokens)
+    bucket = buckets.token_bucket(args.tokens)
 
     results = []
     rng = np.random.default_rng(0)
