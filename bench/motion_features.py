@@ -1,16 +1,14 @@
 """Per-clip figures of the 369-d encoder on the 8 shared clips (the numbers quoted in issue 2's note).
 
-    .venv/bin/python bench/motion_features.py
+    .venv/bin/python -m bench.motion_features
 """
 
 import pathlib
-import sys
 
 import jax
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
-from t2mjax import kinematics, motion, skeleton  # noqa: E402
+from t2mjax import kinematics, motion, skeleton
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "kimodo-soma30-examples"
 

@@ -182,12 +182,13 @@ def contact_labels(joints, fps=30.0):
     return ((speed < CONTACT_SPEED) & (feet[..., 1] < CONTACT_HEIGHT)).astype(joints.dtype)
 
 
-def encode_features(posed_joints, global_rot_mats, fps=30.0):
+def encode_features(posed_joints, global_rot_mats, fps=30.0, root_xz=None):
     """369-d features [..., T, 369] from global joints [..., T, J, 3] and global rotations [..., T, J, 3, 3].
 
-    Root x, z: the pelvis path through smoothing.smooth_root_xz (within smoothing.MARGIN of the pelvis);
-    root y: the raw pelvis height; heading from the hips; local positions relative to the smoothed root's
-    ground point; rot6d of the global rotations; velocities and contacts by the rules above. T >= 2.
+    Root x, z: the pelvis path through smoothing.smooth_root_xz (Kimodo's schedule), or `root_xz`
+    [..., T, 2] when given (e.g. from smoothing.smooth_root_xz_padded); root y: the raw pelvis height;
+    heading from the hips; local positions relative to the smoothed root's ground point; rot6d of the
+    global rotations; velocities and contacts by the rules above. T >= 2.
     """
     posed_joints = jnp.asarray(posed_joints, jnp.float32)
     global_rot_mats = jnp.asarray(global_rot_mats, jnp.float32)
@@ -197,7 +198,13 @@ def encode_features(posed_joints, global_rot_mats, fps=30.0):
         raise ValueError(f"global_rot_mats: expected shape {posed_joints.shape[:-1] + (3, 3)} to match "
                          f"posed_joints, got {global_rot_mats.shape}")
     pelvis = posed_joints[..., skeleton.PELVIS, :]
-    smoothed_xz = smoothing.smooth_root_xz(pelvis[..., (0, 2)])
+    if root_xz is None:
+        smoothed_xz = smoothing.smooth_root_xz(pelvis[..., (0, 2)])
+    else:
+        smoothed_xz = jnp.asarray(root_xz, jnp.float32)
+        if smoothed_xz.shape != pelvis.shape[:-1] + (2,):
+            raise ValueError(f"root_xz: expected shape {pelvis.shape[:-1] + (2,)} to match posed_joints, "
+                             f"got {smoothed_xz.shape}")
     root_xyz = jnp.stack([smoothed_xz[..., 0], pelvis[..., 1], smoothed_xz[..., 1]], axis=-1)
     ground = root_xyz * jnp.array([1.0, 0.0, 1.0], jnp.float32)
     local = posed_joints - ground[..., None, :]

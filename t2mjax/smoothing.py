@@ -2,35 +2,12 @@
 
 Axis letters: T frames. Functions take leading batch axes [..., T, 2]; T is static (shapes set the schedule).
 
-The problem (the one Kimodo's smoother poses; nv-tlabs/kimodo kimodo/motion_rep/smooth_root.py, read for
-what it computes): find the path s minimising the summed squared accelerations |s[t-1] - 2 s[t] + s[t+1]|^2
-subject to |s[t] - p[t]| <= 0.06 m at every frame, p the pelvis (x, z); inside that tube nothing pulls s
-towards p. The published solver runs over-relaxed ADMM (500 iterations, relaxation 1.8, step
-0.25 * sqrt(max diag of D2^T D2)) coarse to fine: on every 2^L-th frame first, then doubling the resolution
-with the previous level, linearly interpolated, as the initial guess, starting from the mean of the path.
-500 iterations do not reach the optimum: the published schedule differs from the exact optimum by up to
-3.5 cm (mean 7 mm) on the 8 shared clips, so matching the published smoother means running that schedule,
-not solving the problem exactly.
-
-t2mjax runs the same schedule (same levels, step sizes, relaxation, iteration count and interpolation) in
-JAX: each ADMM iteration is one fixed [N, N] matrix product (the inverse of D2^T D2 + rho I, built in numpy
-from the static shape) plus the projection onto the tube, inside lax.fori_loop, so the smoother is
-jittable, batched over leading axes and differentiable (the projection is piecewise smooth). The final
-iterate is projected onto the tube, so the root is always within `margin` of the pelvis.
-
-How close (bench/root_smoother.py; 8 shared clips, all frames):
-- float32 t2mjax against the same schedule in float64: max 0.15 mm;
-- distance root to pelvis: max 0.0600 m (the margin), mean 4.14 cm;
-- against the published smoothed-root targets in the shared constraints.json files, mean / max over the
-  constrained frames: 05_root_path 11.60 / 22.77 cm, 06_root_waypoints 4.11 / 6.84 cm,
-  07_mixed_constraints 1.65 / 2.40 cm. Those targets are the inputs the clips were generated under (smoothed
-  roots of the motions they were authored from), not the smoother applied to the generated clip, so the
-  figure is dominated by how far the generator strayed from its constraints: the raw pelvis is 10.56, 4.00
-  and 2.83 cm from them on average (on 06 exactly 4.00 cm at each waypoint, a post-processing clamp), and
-  no smoother setting closes that gap: the exact optimum scores 11.57, 4.11, 1.53 cm mean (4.01 cm max on 07);
-  a closed-form quadratic smoother (min |s - p|^2 + lambda |D2 s|^2, clamped to the tube; lambda 100 to
-  10000) 10.3-10.5, 3.7-4.5, 1.95-2.5 cm mean, but it is 6.3-7.8 cm (max) away from the published schedule,
-  so it was not used.
+It computes the schedule of Kimodo's encoder (nv-tlabs/kimodo kimodo/motion_rep/smooth_root.py, read for
+what it computes): coarse-to-fine over-relaxed ADMM for min |D2 s|^2 s.t. |s - p| <= 6 cm, each level
+followed by linear interpolation to the next, including the pass after the finest level that averages
+every frame with the next one (so the root can leave the 6 cm tube). The schedule, in words, and how close
+this float32 version is to a float64 run of it: docs/SMOOTHING.md. Each ADMM iteration is one fixed [N, N]
+matrix product plus a projection inside lax.fori_loop: jittable, batched over leading axes, differentiable.
 """
 
 import functools
@@ -65,7 +42,7 @@ def _project_to_tube(points, centres, radius):
     return centres + offset * jnp.minimum(1.0, radius / length)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=256)  # a dataset build meets every level size of its clip lengths
 def _x_update_matrix(num_frames):
     """rho (D2^T D2 + rho I)^-1 [N, N] with the published step rho = 0.25 sqrt(max diag D2^T D2)."""
     d2 = second_difference_matrix(num_frames)
@@ -76,15 +53,17 @@ def _x_update_matrix(num_frames):
     return matrix
 
 
-def _admm_at_level(pelvis, initial, margin, iterations, over_relaxation):
-    """ADMM on one resolution level: z = project(x + u); u += a (x - z); x = rho (G + rho I)^-1 (z - u)."""
-    x_update = jnp.asarray(_x_update_matrix(pelvis.shape[-2]), pelvis.dtype)
+def _admm_at_level(pelvis, initial, x_update, margin, iterations, over_relaxation):
+    """ADMM on one resolution level: z = project(x + u); u += a (x - z); x = rho (G + rho I)^-1 (z - u).
+
+    x_update is [N, N], or [..., N, N] with one matrix per row (padded rows: smooth_root_xz_padded)."""
+    x_update = jnp.asarray(x_update, pelvis.dtype)
 
     def iteration(_, state):
         x, u = state
         z = _project_to_tube(x + u, pelvis, margin)
         u = u + over_relaxation * (x - z)
-        x = jnp.einsum("ts,...sc->...tc", x_update, z - u)
+        x = jnp.matmul(x_update, z - u)
         return x, u
 
     x, _ = jax.lax.fori_loop(0, iterations, iteration, (initial, jnp.zeros_like(initial)))
@@ -100,11 +79,12 @@ def level_strides(num_frames):
 
 def _refine(path, coarse, stride):
     """Write a level's solution at every stride-th frame and fill the frames halfway between by linear
-    interpolation (the last one, if past the end of the coarse samples, by linear extrapolation)."""
-    path = path.at[..., ::stride, :].set(coarse)
+    interpolation (the last one, if past the end of the coarse samples, by linear extrapolation); at
+    stride 1 that is the final pass over every frame."""
     half = stride // 2
     if half == 0:
-        return path
+        return _final_pass(coarse)
+    path = path.at[..., ::stride, :].set(coarse)
     between = (coarse[..., :-1, :] + coarse[..., 1:, :]) / 2
     if len(range(half, path.shape[-2], stride)) == coarse.shape[-2]:
         beyond = coarse[..., -1:, :] + (coarse[..., -1:, :] - coarse[..., -2:-1, :]) / 2
@@ -112,12 +92,22 @@ def _refine(path, coarse, stride):
     return path.at[..., half::stride, :].set(between)
 
 
-def smooth_root_xz(pelvis_xz, margin=MARGIN, iterations=None, over_relaxation=OVER_RELAXATION):
-    """Smoothed root ground path [..., T, 2] from the pelvis path [..., T, 2] (x, z), within `margin` of it.
+def _final_pass(path):
+    """Kimodo's interpolation step run once more at stride 1 (half-stride 0), in place as its numpy does:
+    the last frame is first extrapolated by half a step, then every frame t < T-1 becomes the mean of
+    itself and frame t+1, so frame T-2 averages with the already extrapolated last frame."""
+    last = path[..., -1:, :] + (path[..., -1:, :] - path[..., -2:-1, :]) / 2
+    following = jnp.concatenate([path[..., 1:-1, :], last], axis=-2)
+    return jnp.concatenate([(path[..., :-1, :] + following) / 2, last], axis=-2)
 
-    See the module docstring for the problem and the schedule. `margin`, `iterations` and `over_relaxation`
-    are static Python numbers; iterations=None means ADMM_ITERATIONS (read at call time).
-    T < 3 returns the pelvis path (nothing to smooth).
+
+def smooth_root_xz(pelvis_xz, margin=MARGIN, iterations=None, over_relaxation=OVER_RELAXATION):
+    """Smoothed root ground path [..., T, 2] from the pelvis path [..., T, 2] (x, z).
+
+    The schedule is in docs/SMOOTHING.md. `margin`, `iterations` and `over_relaxation` are static Python
+    numbers; iterations=None means ADMM_ITERATIONS (read at call time). The ADMM levels keep the path
+    within `margin` of the pelvis; the final averaging pass can move it up to about margin + half a
+    frame's pelvis step away (twice the margin at the last frame). T < 3 returns the pelvis path.
     """
     iterations = ADMM_ITERATIONS if iterations is None else iterations
     pelvis_xz = jnp.asarray(pelvis_xz)
@@ -130,10 +120,94 @@ def smooth_root_xz(pelvis_xz, margin=MARGIN, iterations=None, over_relaxation=OV
     num_frames = pelvis_xz.shape[-2]
     if num_frames < _MIN_LEVEL_FRAMES:
         return pelvis_xz
-    path = jnp.broadcast_to(jnp.mean(pelvis_xz, axis=-2, keepdims=True), pelvis_xz.shape)
+    # The schedule commutes with translation; centring keeps float32 rounding to the clip's extent.
+    centre = jnp.mean(pelvis_xz, axis=-2, keepdims=True)
+    pelvis_xz = pelvis_xz - centre
+    path = jnp.zeros_like(pelvis_xz)  # the schedule starts from the mean of the path
     for stride in level_strides(num_frames):
-        coarse = _admm_at_level(pelvis_xz[..., ::stride, :], path[..., ::stride, :], margin, iterations,
-                                over_relaxation)
+        level_pelvis = pelvis_xz[..., ::stride, :]
+        coarse = _admm_at_level(level_pelvis, path[..., ::stride, :], _x_update_matrix(level_pelvis.shape[-2]),
+                                margin, iterations, over_relaxation)
         path = _refine(path, coarse, stride)
-    # ADMM's primal iterate may sit a hair outside the tube; the margin is a promise, so project.
-    return _project_to_tube(path, pelvis_xz, margin)
+    return path + centre
+
+
+# Padded batches: clips of different lengths in one fixed shape, so a dataset build compiles once per
+# padded shape instead of once per clip length.
+
+def padded_level_matrices(lengths, padded_frames):
+    """(strides, matrices) for smooth_root_xz_padded: per level, [B, N_pad, N_pad] with each row's own
+    x-update matrix in its top-left N x N block and zeros elsewhere, so padded frames never couple in.
+
+    `lengths` [B] (concrete ints) must all have the same level_strides (e.g. all T in [2^k, 2^(k+1)), T >= 5).
+    """
+    lengths = np.asarray(lengths)
+    if lengths.ndim != 1 or lengths.size == 0 or not np.issubdtype(lengths.dtype, np.integer):
+        raise ValueError(f"lengths: expected a non-empty 1-D integer array, got {lengths!r}")
+    if lengths.min() < _MIN_LEVEL_FRAMES or lengths.max() > padded_frames:
+        raise ValueError(f"lengths: must lie in [{_MIN_LEVEL_FRAMES}, padded_frames = {padded_frames}], got "
+                         f"[{lengths.min()}, {lengths.max()}]")
+    strides = level_strides(int(lengths[0]))
+    mismatched = [int(n) for n in lengths if level_strides(int(n)) != strides]
+    if mismatched:
+        raise ValueError(f"lengths: all rows need the level strides {strides} of length {lengths[0]}; "
+                         f"{mismatched[:5]} differ (group clips by smoothing.level_strides)")
+    matrices = []
+    for stride in strides:
+        padded_count = len(range(0, padded_frames, stride))
+        matrix = np.zeros((lengths.size, padded_count, padded_count))
+        for row, length in enumerate(lengths):
+            count = len(range(0, int(length), stride))
+            matrix[row, :count, :count] = _x_update_matrix(count)
+        matrices.append(matrix)
+    return strides, tuple(matrices)
+
+
+def _take_frame(path, index):
+    """path[b, index[b]] as [B, 1, 2]."""
+    return jnp.take_along_axis(path, index[:, None, None], axis=1)
+
+
+def _refine_padded(path, coarse, stride, lengths):
+    """_refine with each row's own length: the extrapolated frame sits at the row's last coarse sample."""
+    frame = jnp.arange(path.shape[1])
+    if stride == 1:
+        last = _take_frame(coarse, lengths - 1)
+        last = last + (last - _take_frame(coarse, lengths - 2)) / 2
+        following = jnp.concatenate([coarse[:, 1:], coarse[:, -1:]], axis=1)
+        following = jnp.where((frame == lengths[:, None] - 2)[..., None], last, following)
+        return jnp.where((frame == lengths[:, None] - 1)[..., None], last, (coarse + following) / 2)
+    path = path.at[:, ::stride].set(coarse)
+    half = stride // 2
+    between = (coarse[:, :-1] + coarse[:, 1:]) / 2
+    slots = len(range(half, path.shape[1], stride))
+    if slots > between.shape[1]:
+        between = jnp.concatenate([between, coarse[:, -1:]], axis=1)
+    count = (lengths + stride - 1) // stride  # coarse samples of each row
+    last = _take_frame(coarse, count - 1)
+    beyond = last + (last - _take_frame(coarse, count - 2)) / 2
+    extrapolate = (half + (count[:, None] - 1) * stride < lengths[:, None]) & (jnp.arange(slots) == count[:, None] - 1)
+    return path.at[:, half::stride].set(jnp.where(extrapolate[..., None], beyond, between))
+
+
+def smooth_root_xz_padded(pelvis_xz, lengths, strides, matrices, margin=MARGIN, iterations=None,
+                          over_relaxation=OVER_RELAXATION):
+    """smooth_root_xz of each row's first lengths[b] frames, for rows padded to one length [B, T_pad, 2].
+
+    `strides` and `matrices` come from padded_level_matrices(lengths, T_pad) (numpy, outside jit);
+    `lengths` [B] may be traced. Frames at or past a row's length come back as 0.
+    """
+    iterations = ADMM_ITERATIONS if iterations is None else iterations
+    pelvis_xz = jnp.asarray(pelvis_xz)
+    if pelvis_xz.ndim != 3 or pelvis_xz.shape[-1] != 2:
+        raise ValueError(f"pelvis_xz: expected shape [B, T_pad, 2], got {pelvis_xz.shape}")
+    lengths = jnp.asarray(lengths, jnp.int32)
+    valid = (jnp.arange(pelvis_xz.shape[1]) < lengths[:, None])[..., None]
+    centre = jnp.sum(jnp.where(valid, pelvis_xz, 0.0), axis=1, keepdims=True) / lengths[:, None, None]
+    pelvis_xz = jnp.where(valid, pelvis_xz - centre, 0.0)
+    path = jnp.zeros_like(pelvis_xz)
+    for stride, x_update in zip(strides, matrices):
+        coarse = _admm_at_level(pelvis_xz[:, ::stride], path[:, ::stride], x_update, margin, iterations,
+                                over_relaxation)
+        path = _refine_padded(path, coarse, stride, lengths)
+    return jnp.where(valid, path + centre, 0.0)
