@@ -1,0 +1,78 @@
+"""SOMA-30 BVH files (as t2mjax.bvh writes them, or any BVH of the same skeleton), captions in sidecars.
+
+Axis letters: T frames, J joints (30).
+Joints are matched by name, so the file may list them in any order; every somaskel30 joint must be there
+with its somaskel30 parent, and no other joint (another skeleton is WRONG_SKELETON). Units: metres or
+centimetres, told apart by the bone lengths against the shipped rest pose. Global rotations are the
+products of the local ones along the chain.
+"""
+
+import numpy as np
+
+from t2mjax import bvh as bvh_io
+from t2mjax import skeleton
+from t2mjax.data import records
+from t2mjax.data.readers import checks, kimodo
+
+UNIT_SCALES = {"m": 1.0, "cm": 100.0}
+UNIT_TOLERANCE = 0.05  # relative: a bone-length ratio within 5 % of 1 (m) or 100 (cm)
+FPS_TOLERANCE = 1e-3
+
+
+def _match_joints(names, parents, where):
+    """Index in the file of each somaskel30 joint, in JOINT_NAMES order."""
+    missing = [n for n in skeleton.JOINT_NAMES if n not in names]
+    unexpected = [n for n in names if n not in skeleton.JOINT_INDEX]
+    if missing or unexpected or len(names) != len(set(names)):
+        raise records.ClipSkipped(records.WRONG_SKELETON, f"{where}: {len(names)} joints, not somaskel30's "
+                                                          f"{skeleton.NUM_JOINTS}; missing {missing[:5]}, "
+                                                          f"unexpected {unexpected[:5]}")
+    order = [names.index(name) for name in skeleton.JOINT_NAMES]
+    for joint, name in enumerate(skeleton.JOINT_NAMES):
+        file_parent = parents[order[joint]]
+        parent_name = names[file_parent] if file_parent >= 0 else None
+        expected = skeleton.PARENTS[joint]
+        expected_name = skeleton.JOINT_NAMES[expected] if expected >= 0 else None
+        if parent_name != expected_name:
+            raise records.ClipSkipped(records.WRONG_SKELETON, f"{where}: joint {name} hangs from {parent_name}, "
+                                                              f"somaskel30 hangs it from {expected_name}")
+    return np.array(order)
+
+
+def _unit_scale(joints, where):
+    """1 for metres, 100 for centimetres, from frame 0's bone lengths against the rest pose."""
+    rest = bvh_io.default_rest_joints().astype(np.float64)
+    parents = np.array(skeleton.PARENTS[1:])
+    rest_length = np.linalg.norm(rest[1:] - rest[parents], axis=-1)
+    file_length = np.linalg.norm(joints[0, 1:] - joints[0, parents], axis=-1)
+    usable = rest_length > 0.01
+    ratio = float(np.median(file_length[usable] / rest_length[usable]))
+    for scale in UNIT_SCALES.values():
+        if abs(ratio / scale - 1.0) < UNIT_TOLERANCE:
+            return scale
+    raise records.ClipSkipped(records.UNKNOWN_UNITS, f"{where}: bones are {ratio:.3g} x the rest pose's; expected "
+                                                     f"1 (m) or 100 (cm)")
+
+
+def _global_rotations(local):
+    world = np.empty_like(local)
+    for joint, parent in enumerate(skeleton.PARENTS):
+        world[:, joint] = local[:, joint] if parent < 0 else world[:, parent] @ local[:, joint]
+    return world
+
+
+def read_bvh(path):
+    try:
+        joints, local, names, parents, fps = bvh_io.read_bvh(path)
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise records.ClipSkipped(records.UNREADABLE, f"{path.name}: not a readable BVH ({error})") from None
+    order = _match_joints(list(names), list(parents), path.name)
+    if abs(fps - kimodo.FPS) > FPS_TOLERANCE:
+        raise records.ClipSkipped(records.WRONG_FPS, f"{path.name}: {fps:g} fps; SOMA clips are {kimodo.FPS:g} fps "
+                                                     f"(resampling is not supported)")
+    joints = joints[:, order]
+    joints = joints / _unit_scale(joints, path.name)
+    rotations = _global_rotations(local[:, order])
+    joints, rotations = checks.check_soma_arrays(joints, rotations, path.name)
+    return records.RawClip(records.SOMA369, kimodo.FPS, checks.sidecar_segments(path, len(joints), kimodo.FPS),
+                           joints=joints, rotations=rotations)
