@@ -253,7 +253,8 @@ def _sample(variables, cfg, options, cond_BC, context_BP, key, limits_B):
         logits_BWV, cache = prefill(variables, cfg, cond_BC, context_BW, cache)
         return logits_BWV[:, -1], cache
 
-    output, _ = sampling.sample_loop(step_fn, refill_fn, logits_BSV[:, -1], cache, key, options, context_BP=context_BP,
+    keys_B = sampling.row_keys(key, cond_BC.shape[0])
+    output, _ = sampling.sample_loop(step_fn, refill_fn, logits_BSV[:, -1], cache, keys_B, options, context_BP=context_BP,
                                      max_context=cfg.max_context, end_id=cfg.end_id, pad_id=cfg.pad_id,
                                      limits_B=limits_B)
     return output
@@ -262,7 +263,8 @@ def _sample(variables, cfg, options, cond_BC, context_BP, key, limits_B):
 def sample(variables, cfg, cond_BC, key, options=sampling.SamplerOptions(), limits_B=None):
     """Token ids for each caption feature: SampleOutput(ids [B, max_tokens] PAD-padded, lengths [B]).
 
-    One jitted while_loop; past one block the sliding window of `options.window` (< block_size - 1) tokens
+    `key` is one PRNG key (row b draws with fold_in(key, b)) or one key per row, [B] (a row's tokens then depend
+    on its own key and inputs only, not on its position or its batch mates). One jitted while_loop; past one block the sliding window of `options.window` (< block_size - 1) tokens
     continues it. END ends a row unless `options.min_tokens` still forbids it. limits_B [B] (optional, may be
     traced) stops row b after limits_B[b] tokens without changing the compiled shape.
     """
@@ -278,8 +280,3 @@ def continue_sample(variables, cfg, cond_BC, prefix_BP, keep, key, options=sampl
     """
     context_BP = jnp.asarray(prefix_BP)[:, prefix_BP.shape[1] - keep:].astype(jnp.int32)
     return _sample(variables, cfg, options, cond_BC, context_BP, key, limits_B)
-
-
-def init_params(cfg, key):
-    """Deprecated spelling of init(key, cfg), kept until the in-flight trainer work moves over."""
-    return init(key, cfg)
