@@ -55,7 +55,7 @@ import torch  # noqa: E402
 from bench.controller_rollout import sparse_inputs  # noqa: E402
 from bench.timing import PeakRSS, machine, measure, measure_interleaved  # noqa: E402
 from bench.torch_pipeline import TorchPipeline  # noqa: E402
-from t2mjax import buckets, clip, constraints, gpt, pipeline, tokenizer, vq, warp  # noqa: E402
+from t2mjax import buckets, clip, constraints, gpt, pipeline, requests, tokenizer, vq, warp  # noqa: E402
 from t2mjax import controller as ctrl  # noqa: E402
 from t2mjax.engine import Engine  # noqa: E402
 from t2mjax.sampling import SamplerOptions  # noqa: E402
@@ -259,14 +259,14 @@ class Bench:
         spec = e.spec(buckets.frame_bucket(T, e.max_frames))
         waypoints_d, mask_d = pipeline_waypoints(e, waypoints, mask)
         T_B = jnp.full((batch,), T, jnp.int32)
-        key = jax.random.PRNGKey(1)
+        keys = jnp.asarray(requests.row_keys(jax.random.PRNGKey(1), batch, batch))
         counter = iter(range(10 ** 6))
 
         def call():
             ids = tokenizer.tokenize(captions_for(batch, f"pass{next(counter)}"))
             feats = clip.encode_text(e.captions.variables, self.cfg["clip"], ids)
-            request = pipeline.Request(feats, waypoints_d, mask_d, T_B)
-            return jax.block_until_ready(pipeline.first_pass_jit(spec, e.weights, request, key))
+            request = pipeline.Request(feats, waypoints_d, mask_d, T_B, keys)
+            return jax.block_until_ready(pipeline.first_pass_jit(spec, e.weights, request))
 
         out = call()
         return call, {"valid_len_mean": float(np.mean(np.asarray(out.valid_len))),
@@ -315,7 +315,7 @@ class Bench:
         feats = jnp.asarray(x["feats"])
         waypoints, mask = pipeline_waypoints(e, x["waypoints"], x["mask"])
         T_B = jnp.full((batch,), T, jnp.int32)
-        request = pipeline.Request(feats, waypoints, mask, T_B)
+        request = pipeline.Request(feats, waypoints, mask, T_B, jnp.asarray(requests.row_keys(jax.random.PRNGKey(1), batch, batch)))
         start_tau = jnp.zeros((batch,), jnp.float32)
         key = jax.random.PRNGKey(1)
         options = spec.options(spec.first_tokens, spec.first_tokens)

@@ -25,7 +25,7 @@ from convert import clip as convert_clip
 from convert import controller as convert_controller
 from convert import gpt as convert_gpt
 from convert import vq as convert_vq
-from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum, verify_md5
+from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum, verify_md5
 from t2mjax import bundle, motion
 from t2mjax.angles import FACE_SIGN
 
@@ -64,12 +64,14 @@ def read_stats(assets):
     return bundle.validate_stats(stats)
 
 
-def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None, controller_fields=None, log=print):
+def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None, controller_fields=None, log=print,
+                 trusted=False):
     """Convert the published layout under `assets` plus the CLIP checkpoint `clip` into the bundle `out`.
 
     Returns the loaded t2mjax.bundle.Bundle. Raises FileNotFoundError for a missing file, ValueError for an
     md5 mismatch (verify_md5=True), a key layout the converters do not know, or inconsistent components,
-    FileExistsError when `out` exists and force is False.
+    FileExistsError when `out` exists and force is False. trusted=True loads the .pth files with
+    weights_only=False (only for files the user trusts: torch_io.load_checkpoint).
     """
     assets = os.path.abspath(assets)
     if not os.path.isdir(assets):
@@ -82,24 +84,24 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
     log(f"md5: {'verified against the published files' if verify_md5 else 'NOT verified (--no-md5-check)'}: "
         + ", ".join(f"{files[k]} {v}" for k, v in md5s.items()))
 
-    state = load_state_dict(full["controller"])
+    state = load_state_dict(full["controller"], trusted=trusted)
     controller_variables = convert_controller.params_from_state_dict(state, what=full["controller"])
     fields = dict(CONTROLLER_FIELDS if controller_fields is None else controller_fields)
     controller_cfg = convert_controller.infer_config(state, **fields)
 
-    state = load_state_dict(full["gpt"], wrapper_key="trans")
+    state = load_state_dict(full["gpt"], wrapper_key="trans", trusted=trusted)
     heads, heads_from = convert_gpt.heads_from(gpt_heads, None)
     gpt_variables, gpt_cfg, report = convert_gpt.convert_state_dict(state, heads, what=full["gpt"])
     log(f"gpt: {gpt_cfg.num_layers} blocks per half, {gpt_cfg.embed_dim} d, heads {heads} ({heads_from})")
     if report["ignored_all_zero"]:
         log(f"gpt: ignored all-zero tensors outside the T2M layout: {report['ignored_all_zero']}")
 
-    state = load_state_dict(full["vq"], wrapper_key=convert_vq.WRAPPER_KEY)
+    state = load_state_dict(full["vq"], wrapper_key=convert_vq.WRAPPER_KEY, trusted=trusted)
     vq_variables, vq_cfg = convert_vq.convert_state_dict(state, what=full["vq"])
 
     clip_source = convert_clip.resolve_checkpoint(clip)
     clip_variables, clip_cfg, clip_layout = convert_clip.state_dict_to_variables(
-        convert_clip.load_clip_state_dict(clip_source), what=clip_source)
+        convert_clip.load_clip_state_dict(clip_source, trusted=trusted), what=clip_source)
     log(f"clip: {clip_layout} layout, {clip_cfg.layers} layers, width {clip_cfg.width}, feature {clip_cfg.embed_dim}")
 
     stats = read_stats(assets)
@@ -125,9 +127,11 @@ def main(argv=None):
     parser.add_argument("--out", required=True)
     parser.add_argument("--force", action="store_true")
     parser.add_argument("--no-md5-check", action="store_true", help="accept .pth files that are not the published ones")
+    parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle the files fully (only for files you trust)")
     args = parser.parse_args(argv)
     try:
-        build_bundle(args.assets, args.clip, args.out, force=args.force, verify_md5=not args.no_md5_check)
+        build_bundle(args.assets, args.clip, args.out, force=args.force, verify_md5=not args.no_md5_check,
+                     trusted=args.trust_checkpoint)
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

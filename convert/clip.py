@@ -101,7 +101,7 @@ def heads_from_model_directory(path):
     return None if heads is None else int(heads)
 
 
-def load_clip_state_dict(path):
+def load_clip_state_dict(path, trusted=False):
     """{key: np.ndarray} from a TorchScript archive, a .safetensors file or a torch state dict."""
     path = resolve_checkpoint(path)
     expected = KNOWN_SHA256.get(os.path.basename(path))
@@ -115,7 +115,7 @@ def load_clip_state_dict(path):
         return dict(load_file(path))
     if is_torchscript_archive(path):
         return _load_torchscript(path)
-    return load_state_dict(path)
+    return load_state_dict(path, trusted=trusted)
 
 
 def detect_layout(state, what):
@@ -240,13 +240,13 @@ def state_dict_to_variables(state, what="CLIP checkpoint", heads=None):
     return {"params": params}, cfg, layout
 
 
-def convert(source_path, out_dir, force=False, heads=None):
+def convert(source_path, out_dir, force=False, heads=None, trusted=False):
     """Convert `source_path` into the component directory `out_dir`; returns (variables, cfg) as restored."""
     checkpoint.refuse_existing(out_dir, force)
     source = resolve_checkpoint(source_path)
     if heads is None:
         heads = heads_from_model_directory(source_path)
-    variables, cfg, layout = state_dict_to_variables(load_clip_state_dict(source), what=source, heads=heads)
+    variables, cfg, layout = state_dict_to_variables(load_clip_state_dict(source, trusted), what=source, heads=heads)
     meta = {"source": {"file": os.path.basename(source), "md5": md5sum(source)}, "layout": layout}
     saved = components.save(out_dir, "clip", variables, cfg, meta, force=force)
     return saved.variables, cfg
@@ -257,12 +257,13 @@ def main(argv=None):
     parser.add_argument(
         "checkpoint", help="ViT-B-32.pt (OpenAI), a transformers CLIP .bin/.safetensors, or its model directory"
     )
-    parser.add_argument("out_dir", help="output directory (params/ and config.json)")
+    parser.add_argument("out_dir", help="output component directory")
     parser.add_argument("--force", action="store_true", help="overwrite out_dir if it exists")
     parser.add_argument("--heads", type=int, default=None, help="attention heads (default: width // 64)")
+    parser.add_argument("--trust-checkpoint", action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
     try:
-        _, cfg = convert(args.checkpoint, args.out_dir, force=args.force, heads=args.heads)
+        _, cfg = convert(args.checkpoint, args.out_dir, force=args.force, heads=args.heads, trusted=args.trust_checkpoint)
     except (ValueError, FileNotFoundError, FileExistsError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

@@ -18,7 +18,7 @@ import sys
 import numpy as np
 
 from convert.table import KeyConsumer
-from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
+from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
 from t2mjax import checkpoint, components
 from t2mjax import controller as ctrl
 
@@ -75,12 +75,12 @@ def infer_config(state, **fields):
     return ctrl.ControllerConfig(**{k: int(v) for k, v in sizes.items()}, **fields)
 
 
-def convert(in_path, out_dir, force=False, wrapper_key=None, **fields):
+def convert(in_path, out_dir, force=False, wrapper_key=None, trusted=False, **fields):
     """Convert into the component directory out_dir (staged, checked by reloading). Returns (cfg, variables)."""
     checkpoint.refuse_existing(out_dir, force)
     normalised = in_path.replace(os.sep, "/")
     expected_md5 = KNOWN_MD5[PUBLISHED_NAME] if normalised.endswith(PUBLISHED_NAME) else None
-    state = load_state_dict(in_path, wrapper_key=wrapper_key, expected_md5=expected_md5)
+    state = load_state_dict(in_path, wrapper_key=wrapper_key, expected_md5=expected_md5, trusted=trusted)
     variables = params_from_state_dict(state, what=in_path)
     cfg = infer_config(state, **fields)
     # Shapes that disagree with each other (e.g. a GRU input width that is not the sum of the projections).
@@ -110,9 +110,11 @@ def main(argv=None):
     parser.add_argument("--wrapper-key", default=None, help="unwrap {KEY: state_dict} checkpoints")
     parser.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                         help="a ControllerConfig field the tensors do not carry (max_frames, fps, ...)")
+    parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
     try:
-        cfg, params = convert(args.input, args.out_dir, args.force, args.wrapper_key, **_parse_fields(args.set))
+        cfg, params = convert(args.input, args.out_dir, args.force, args.wrapper_key, args.trust_checkpoint,
+                              **_parse_fields(args.set))
     except (ValueError, FileExistsError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 1

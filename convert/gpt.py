@@ -24,7 +24,7 @@ import sys
 import numpy as np
 
 from convert.table import KeyConsumer
-from convert.torch_io import KNOWN_MD5, load_state_dict, md5sum
+from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
 from t2mjax import checkpoint, components, gpt
 
 DEFAULT_HEADS = 8  # the published body GPT's model card: "4 layers / 512 d / 8 heads"
@@ -147,14 +147,14 @@ def heads_from(heads, config_path):
     return DEFAULT_HEADS, f"default {DEFAULT_HEADS} (model card); heads are not in the shapes"
 
 
-def convert_file(in_path, out_dir, heads=None, config_path=None, force=False):
+def convert_file(in_path, out_dir, heads=None, config_path=None, force=False, trusted=False):
     """Convert into the component directory out_dir (staged, checked by reloading); returns (cfg, report)."""
     checkpoint.refuse_existing(out_dir, force)
     md5 = None
     for name, known in KNOWN_MD5.items():
         if os.path.abspath(in_path).endswith(os.sep + name) or os.path.basename(in_path) == name:
             md5 = known
-    state = load_state_dict(in_path, wrapper_key="trans", expected_md5=md5)
+    state = load_state_dict(in_path, wrapper_key="trans", expected_md5=md5, trusted=trusted)
     n_head, head_source = heads_from(heads, config_path)
     variables, cfg, report = convert_state_dict(state, n_head, what=in_path)
     report.update(source=os.path.basename(in_path), md5=md5 or md5sum(in_path), md5_verified=md5 is not None,
@@ -170,8 +170,14 @@ def main(argv=None):
     parser.add_argument("--heads", type=int, default=None, help=f"attention heads (default {DEFAULT_HEADS})")
     parser.add_argument("--config", default=None, help="a JSON file with n_head (a GPTConfig dict)")
     parser.add_argument("--force", action="store_true", help="overwrite an existing conversion")
+    parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
-    cfg, report = convert_file(args.checkpoint, args.out_dir, args.heads, args.config, args.force)
+    try:
+        cfg, report = convert_file(args.checkpoint, args.out_dir, args.heads, args.config, args.force,
+                                   args.trust_checkpoint)
+    except (ValueError, FileNotFoundError, FileExistsError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     print(json.dumps({"config": cfg.to_dict(), "conversion": report}, indent=2))
     if report["ignored_all_zero"]:
         print(f"note: {len(report['ignored_all_zero'])} all-zero tensors outside the T2M layout were ignored",

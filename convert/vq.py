@@ -96,13 +96,13 @@ def check_md5(path, required_md5=None, check_published=True):
     return actual, actual == published
 
 
-def convert_file(path, out_dir, force=False, required_md5=None, check_published=True, **unstored):
+def convert_file(path, out_dir, force=False, required_md5=None, check_published=True, trusted=False, **unstored):
     """Convert `path` into the component directory `out_dir` (staged, checked by reloading); (variables, cfg, meta)."""
     checkpoint.refuse_existing(out_dir, force)
     if not os.path.isfile(path):
         raise FileNotFoundError(f"{path}: checkpoint file not found")
     md5, is_published = check_md5(path, required_md5, check_published)
-    state = torch_io.load_state_dict(path, wrapper_key=WRAPPER_KEY)
+    state = torch_io.load_state_dict(path, wrapper_key=WRAPPER_KEY, trusted=trusted)
     variables, cfg = convert_state_dict(state, what=path, **unstored)
     meta = {"source": {"file": os.path.basename(path), "md5": md5, "published": is_published}}
     components.save(out_dir, "vq", variables, cfg, meta, force=force)
@@ -120,6 +120,7 @@ def _parser():
     parser.add_argument("--dilation-growth-rate", type=int, default=3, help="not stored in the weights (default 3)")
     parser.add_argument("--activation", default="relu", choices=sorted(vq.ACTIVATIONS), help="not stored (default relu)")
     parser.add_argument("--mu", type=float, default=0.99, help="EMA decay, not stored (default 0.99)")
+    parser.add_argument(torch_io.TRUST_FLAG, action="store_true", help="unpickle fully (only for files you trust)")
     return parser
 
 
@@ -128,7 +129,8 @@ def main(argv=None):
     try:
         variables, cfg, meta = convert_file(
             args.checkpoint, args.out_dir, force=args.force, required_md5=args.md5,
-            check_published=not args.no_md5_check, dilation_growth_rate=args.dilation_growth_rate,
+            check_published=not args.no_md5_check, trusted=args.trust_checkpoint,
+            dilation_growth_rate=args.dilation_growth_rate,
             activation=args.activation, mu=args.mu,
         )
     except (ValueError, FileNotFoundError, FileExistsError) as error:

@@ -1,7 +1,7 @@
 """Bundles: one directory holding a whole model set, loadable without torch.
 
     manifest.json                  schema version, each component's checksum, stats metadata, layout, sources
-    clip/ vq/ gpt/ controller/     one component directory each (t2mjax.components)
+    clip/ (or text/) vq/ gpt/ controller/   one component directory each (t2mjax.components)
     Mean.npy Std.npy ActiveDims.npy ConstFill.npy
 
 The manifest holds the sha256 of every component's component.json (which holds its config and the sha256 of
@@ -19,7 +19,7 @@ from t2mjax import checkpoint, components
 
 SCHEMA_VERSION = 2
 MANIFEST = "manifest.json"
-COMPONENTS = ("clip", "vq", "gpt", "controller")
+COMPONENTS = ("clip", "text", "vq", "gpt", "controller")
 STATS = ("Mean", "Std", "ActiveDims", "ConstFill")
 NUM_FEATURES = 369
 NUM_ACTIVE = 310
@@ -122,6 +122,14 @@ def check_consistent(configs, stats, fps=None):
     from t2mjax import tokenizer  # the tokenizer's vocabulary is the CLIP tower's input
 
     rules = []
+    if "clip" in configs and "text" in configs:
+        rules.append((False, "a bundle holds one text encoder: clip or text, not both"))
+    if "text" in configs:
+        for name, width in (("gpt", "clip_dim"), ("controller", "caption_dim")):
+            if name in configs:
+                got = getattr(configs[name], width)
+                rules.append((got == configs["text"].width, f"{name}.{width} {got} must equal text.width "
+                                                            f"{configs['text'].width}"))
     if "clip" in configs:
         feature = configs["clip"].embed_dim
         rules += [(configs["clip"].context_length == tokenizer.CONTEXT_LENGTH

@@ -1,8 +1,16 @@
 """Caption features for the engine: CLIP text features cached by caption text, or features given directly."""
 
+import zlib
+
 import numpy as np
 
-from t2mjax import clip, tokenizer
+from t2mjax import buckets, clip, tokenizer
+
+
+# New captions are encoded in chunks of this many rows, always padded to it and grouped by their own context
+# bucket: a caption's feature is then the same bits whatever captions it was encoded with (row results of a
+# fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its batch mates.
+CHUNK = 16
 
 
 class CaptionEncoder:
@@ -24,25 +32,40 @@ class CaptionEncoder:
         self.hits += len(captions) - len(missing)  # a caption repeated within one call is encoded once
         self.misses += len(missing)
         if missing:
-            features = np.asarray(clip.encode_text(self.variables, self.cfg, tokenizer.tokenize(missing)), np.float32)
-            self._cache.update(zip(missing, features))
+            ids = tokenizer.tokenize(missing)
+            groups = {}
+            for row, last in enumerate(np.argmax(ids, axis=-1)):
+                groups.setdefault(buckets.context_bucket(int(last), self.cfg.context_length), []).append(row)
+            for rows in groups.values():
+                for start in range(0, len(rows), CHUNK):
+                    chunk = rows[start:start + CHUNK]
+                    padded = ids[chunk + [chunk[0]] * (CHUNK - len(chunk))]
+                    features = np.asarray(clip.encode_text(self.variables, self.cfg, padded), np.float32)
+                    self._cache.update((missing[row], features[index]) for index, row in enumerate(chunk))
         return np.stack([self._cache[c] for c in captions])
 
-    def features(self, items):
-        """(features [B, C], names): strings are encoded (one CLIP call for all new ones), arrays [C] or [1, C]
-        are caption features used as they are (their name is "")."""
-        texts = [item for item in items if isinstance(item, str)]
-        encoded = iter(self.encode(texts)) if texts else iter(())
-        rows, names = [], []
-        for index, item in enumerate(items):
-            if isinstance(item, str):
-                rows.append(next(encoded))
-                names.append(item)
-                continue
-            feature = np.asarray(item, np.float32).reshape(-1)
-            if feature.shape != (self.width,) or not np.all(np.isfinite(feature)):
-                raise ValueError(f"captions[{index}]: a caption feature must be {self.width} finite numbers "
-                                 f"(shape [{self.width}] or [1, {self.width}]), got shape {np.shape(item)}")
-            rows.append(feature)
-            names.append("")
-        return np.stack(rows), names
+
+def features_of(encoder, items):
+    """(features [B, C], names) from an encoder (CaptionEncoder or text_table.TableEncoder): strings are encoded
+    (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""
+    texts = [item for item in items if isinstance(item, str)]
+    encoded = iter(encoder.encode(texts)) if texts else iter(())
+    rows, names = [], []
+    for index, item in enumerate(items):
+        if isinstance(item, str):
+            rows.append(next(encoded))
+            names.append(item)
+            continue
+        feature = np.asarray(item, np.float32).reshape(-1)
+        if feature.shape != (encoder.width,) or not np.all(np.isfinite(feature)):
+            raise ValueError(f"captions[{index}]: a caption feature must be {encoder.width} finite numbers "
+                             f"(shape [{encoder.width}] or [1, {encoder.width}]), got shape {np.shape(item)}")
+        rows.append(feature)
+        names.append("")
+    return np.stack(rows), names
+
+def seeded_feature(text, dim=512):
+    """A fixed caption feature for a model trained without CLIP weights: standard normal [dim] float32 seeded by
+    the caption's whitespace-normalised text (crc32), so the same caption always gets the same vector."""
+    key = " ".join(text.split()).encode("utf-8")
+    return np.random.default_rng(zlib.crc32(key)).standard_normal(dim).astype(np.float32)

@@ -102,11 +102,14 @@ def restore_tree(path, expected, what=None):
             stored = checkpointer.metadata(path)
             stored = getattr(stored, "item_metadata", stored)
             stored = getattr(stored, "tree", stored)
+            if not jax.tree_util.tree_leaves(stored) and jax.tree_util.tree_leaves(expected):
+                raise ValueError(f"{what}: the orbax tree at {path} has no readable metadata (its _METADATA file is "
+                                 f"missing or damaged), so none of its arrays can be found")
             check_tree_matches(stored, expected, what)
             target = jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), expected)
             return checkpointer.restore(path, target)
     except ValueError as error:
-        if "does not match its config" in str(error):
+        if "does not match its config" in str(error) or "has no readable metadata" in str(error):
             raise
         raise ValueError(f"{what}: the orbax tree at {path} cannot be read ({type(error).__name__}: "
                          f"{str(error).splitlines()[0] if str(error) else ''})") from None

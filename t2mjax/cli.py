@@ -44,58 +44,70 @@ def _waypoints_type(text):
         raise argparse.ArgumentTypeError(str(error).removeprefix("waypoints: ")) from None
 
 
-def parse_jobs(path, default_frames=DEFAULT_FRAMES):
-    """Read a jobs .jsonl: one JSON object per non-empty line with "caption" (required), "waypoints"
-    ('frame,x,z;...' or [[frame, x, z], ...]), "frames", "seed", "name". Returns a list of dicts whose
-    "waypoints" is a t2mjax.constraints.ConstraintList checked against the job's frames."""
+def parse_job(job, index, default_frames=DEFAULT_FRAMES):
+    """One job object -> {"caption", "waypoints" (a ConstraintList checked against frames), "frames", "seed",
+    "name"}; raises ValueError naming the field and the rule."""
     from t2mjax import constraints
 
-    jobs = []
+    if not isinstance(job, dict):
+        raise ValueError("each line must be a JSON object")
+    unknown = sorted(set(job) - JOB_KEYS)
+    if unknown:
+        raise ValueError(f"unknown keys {unknown}; allowed {sorted(JOB_KEYS)}")
+    caption = job.get("caption")
+    if not isinstance(caption, str) or not caption.strip():
+        raise ValueError("caption must be a non-empty string")
+    frames = job.get("frames", default_frames)
+    if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames!r}")
+    seed = job.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 32:
+        raise ValueError(f"seed must be an integer in [0, 2**32), got {seed!r}")
+    raw = job.get("waypoints", [])
+    if isinstance(raw, str):
+        waypoints = constraints.parse_waypoints(raw)
+    elif isinstance(raw, list) and all(isinstance(item, list) and len(item) == 3 for item in raw):
+        waypoints = constraints.from_waypoints(raw)
+    else:
+        raise ValueError(f"waypoints: expected 'frame,x,z;...' or [[frame, x, z], ...], got {raw!r}")
+    waypoints.validate(frames)
+    name = job.get("name", f"job{index:05d}")
+    if not isinstance(name, str) or not name or os.sep in name or name.startswith(".") or name != name.strip():
+        raise ValueError(f"name must be a plain file name, got {name!r}")
+    return {"caption": caption, "waypoints": waypoints, "frames": frames, "seed": seed, "name": name}
+
+
+def read_jobs(path, default_frames=DEFAULT_FRAMES):
+    """Read a jobs .jsonl: one JSON object per non-empty line with "caption" (required), "waypoints"
+    ('frame,x,z;...' or [[frame, x, z], ...]), "frames", "seed", "name". Returns (jobs, problems): every line is
+    checked, and each bad one is a problem (label, reason) labelled by its name, else by file:line."""
+    jobs, problems, names = [], [], {}
     with open(path) as stream:
-        for number, line in enumerate(stream, 1):
-            if not line.strip():
-                continue
-            where = f"{path}:{number}"
-            try:
-                job = json.loads(line)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{where}: not valid JSON ({error.msg})") from None
-            if not isinstance(job, dict):
-                raise ValueError(f"{where}: each line must be a JSON object")
-            unknown = sorted(set(job) - JOB_KEYS)
-            if unknown:
-                raise ValueError(f"{where}: unknown keys {unknown}; allowed {sorted(JOB_KEYS)}")
-            caption = job.get("caption")
-            if not isinstance(caption, str) or not caption.strip():
-                raise ValueError(f"{where}: caption must be a non-empty string")
-            frames = job.get("frames", default_frames)
-            if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
-                raise ValueError(f"{where}: frames must be an integer >= 1, got {frames!r}")
-            seed = job.get("seed", 0)
-            if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2 ** 32:
-                raise ValueError(f"{where}: seed must be an integer in [0, 2**32), got {seed!r}")
-            raw = job.get("waypoints", [])
-            try:
-                if isinstance(raw, str):
-                    waypoints = constraints.parse_waypoints(raw)
-                elif isinstance(raw, list) and all(isinstance(item, list) and len(item) == 3 for item in raw):
-                    waypoints = constraints.from_waypoints(raw)
-                else:
-                    raise ValueError(f"waypoints: expected 'frame,x,z;...' or [[frame, x, z], ...], got {raw!r}")
-                waypoints.validate(frames)
-            except ValueError as error:
-                raise ValueError(f"{where}: {error}") from None
-            name = job.get("name", f"job{len(jobs):05d}")
-            if not isinstance(name, str) or not name or os.sep in name or name.startswith("."):
-                raise ValueError(f"{where}: name must be a plain file name, got {name!r}")
-            jobs.append({"caption": caption, "waypoints": waypoints, "frames": frames, "seed": seed, "name": name})
-    if not jobs:
+        lines = stream.read().splitlines()
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        where = f"{path}:{number}"
+        try:
+            raw = json.loads(line)
+        except json.JSONDecodeError as error:
+            problems.append((where, f"not valid JSON ({error.msg})"))
+            continue
+        label = raw.get("name") if isinstance(raw, dict) and isinstance(raw.get("name"), str) else where
+        try:
+            job = parse_job(raw, number - 1, default_frames)
+        except ValueError as error:
+            problems.append((label, f"{where}: {error}"))
+            continue
+        if job["name"] in names:
+            problems.append((job["name"], f"{where}: job names must be unique; {job['name']!r} is line "
+                                          f"{names[job['name']]}'s too"))
+            continue
+        names[job["name"]] = number
+        jobs.append(job)
+    if not jobs and not problems:
         raise ValueError(f"{path}: no jobs (one JSON object per line expected)")
-    names = [job["name"] for job in jobs]
-    duplicated = sorted({n for n in names if names.count(n) > 1})
-    if duplicated:
-        raise ValueError(f"{path}: job names must be unique; repeated: {duplicated}")
-    return jobs
+    return jobs, problems
 
 
 # ---------------------------------------------------------------- library dispatch
@@ -118,7 +130,8 @@ def _library_function(module_name, function_name, command):
 def run_convert(args):
     build = _library_function("convert.build_bundle", "build_bundle", "convert")
     build(assets=args.assets, clip=args.clip, out=args.out, force=args.force,
-          verify_md5=not getattr(args, "no_md5_check", False))  # setup's arguments have no --no-md5-check
+          verify_md5=not getattr(args, "no_md5_check", False),  # setup's arguments have no --no-md5-check
+          trusted=getattr(args, "trust_checkpoint", False))
     return 0
 
 
@@ -177,15 +190,20 @@ def run_setup(args):
 def run_generate(args):
     generate = _library_function("t2mjax.outputs", "generate_to_files", "generate")
     generate(bundle_dir=args.bundle, caption=args.caption, waypoints=args.waypoints, frames=args.frames,
-             seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units)
+             seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units,
+             force=args.force)
     return 0
 
 
 def run_batch(args):
     generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
-    generate_batch(bundle_dir=args.bundle, jobs=args.jobs_parsed, out_dir=args.out, batch_size=args.batch_size,
-                   mp4=args.mp4, bvh=args.bvh, force=args.force)
-    return 0
+    jobs, problems = args.jobs_parsed
+    report = generate_batch(bundle_dir=args.bundle, jobs=jobs, out_dir=args.out, batch_size=args.batch_size,
+                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems)
+    print(report.summary(), file=sys.stderr)
+    if report.interrupted:
+        return 130
+    return 1 if report.failed else 0
 
 
 def run_render(args):
@@ -199,8 +217,14 @@ def run_train(args):
     return trainer(args.trainer_args)
 
 
+LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
+
+
 def run_demo(args):
     serve = _library_function("t2mjax.demo", "serve", "demo")
+    if args.host not in LOOPBACK_HOSTS:
+        print(f"t2mjax demo: warning: --host {args.host} serves the demo beyond this machine; anyone who can reach "
+              f"it can drive the engine and download clips", file=sys.stderr)
     serve(bundle_dir=args.bundle, host=args.host, port=args.port)
     return 0
 
@@ -226,6 +250,8 @@ def build_parser():
     convert.add_argument("--out", required=True, help="bundle directory to create")
     convert.add_argument("--force", action="store_true", help="replace an existing bundle")
     convert.add_argument("--no-md5-check", action="store_true", help="accept .pth files that are not the published ones")
+    convert.add_argument("--trust-checkpoint", action="store_true",
+                         help="unpickle the checkpoints fully (torch weights_only=False); only for files you trust")
     convert.set_defaults(run=run_convert, command_parser=convert)
 
     setup = commands.add_parser("setup", help="download the published files (and convert them)",
@@ -244,27 +270,32 @@ def build_parser():
     _add_bundle(generate)
     generate.add_argument("--caption", required=True, type=argtypes.caption_text, help="text prompt")
     generate.add_argument("--waypoints", type=_waypoints_type, default=None,
-                          help="'frame,x,z;...' in frames and metres, e.g. '0,0,0;100,1.5,4;199,0,8'")
+                          help="'frame,x,z;...' in frames and metres, e.g. '0,0,0;100,1.5,4;199,0,8'; frames in "
+                               "[0, T-1], at most the bundle's max_waypoints (300 for the shipped controllers)")
     generate.add_argument("--frames", type=argtypes.positive_int, default=DEFAULT_FRAMES,
-                          help=f"number of frames T at 30 fps (default {DEFAULT_FRAMES})")
+                          help=f"number of frames T at 30 fps (default {DEFAULT_FRAMES}), at most the bundle's "
+                               f"max_frames (600)")
     generate.add_argument("--seed", type=argtypes.seed_int, default=0, help="PRNG seed (default 0)")
     generate.add_argument("--out", required=True, type=argtypes.suffix(".npz"), help="output clip .npz")
     generate.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="also render an .mp4")
     generate.add_argument("--gif", type=argtypes.suffix(".gif"), help="also render a .gif")
     generate.add_argument("--bvh", type=argtypes.suffix(".bvh"), help="also export a .bvh")
     generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
+    generate.add_argument("--force", action="store_true", help="overwrite existing output files")
     generate.set_defaults(run=run_generate, command_parser=generate)
 
     batch = commands.add_parser("batch", help="many jobs from a .jsonl file, batched",
                                 description="Run every job of a .jsonl file (one JSON object per line: caption, "
-                                            "waypoints, frames, seed, name) in jitted batches.")
+                                            "waypoints, frames, seed, name) in jitted batches. Bad jobs are reported "
+                                            "by name and the others run; a rerun skips the jobs already complete; "
+                                            "exit status 1 when any job failed.")
     batch.add_argument("jobs", type=argtypes.existing_file, help="jobs .jsonl")
     _add_bundle(batch)
     batch.add_argument("--out", required=True, help="output directory (one <name>.npz per job)")
     batch.add_argument("--batch-size", type=argtypes.positive_int, default=None, help="jobs per jitted call (default: engine's)")
     batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
     batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
-    batch.add_argument("--force", action="store_true", help="replace existing outputs")
+    batch.add_argument("--force", action="store_true", help="regenerate every job, replacing existing outputs")
     batch.set_defaults(run=run_batch, command_parser=batch)
 
     render = commands.add_parser("render", help="clip.npz -> mp4/gif",
@@ -297,10 +328,30 @@ def build_parser():
     return parser
 
 
+# Options whose value may start with "-" (a waypoint at x < 0): argparse would read "-5,0,0" as an option.
+DASH_VALUE_OPTIONS = ("--waypoints",)
+
+
+def _attach_dash_values(argv):
+    """["--waypoints", "-5,0,0"] -> ["--waypoints=-5,0,0"], so a value beginning with a minus sign is a value."""
+    out, index = [], 0
+    while index < len(argv):
+        token = argv[index]
+        if token in DASH_VALUE_OPTIONS and index + 1 < len(argv) and argv[index + 1].startswith("-") \
+                and argv[index + 1][1:2].isdigit() or (token in DASH_VALUE_OPTIONS and index + 1 < len(argv)
+                                                       and argv[index + 1][:2] == "-."):
+            out.append(f"{token}={argv[index + 1]}")
+            index += 2
+            continue
+        out.append(token)
+        index += 1
+    return out
+
+
 def parse_args(argv=None):
     """Parse and cross-check arguments; argparse exits with status 2 and a message on bad input."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_attach_dash_values(list(sys.argv[1:] if argv is None else argv)))
     command_parser = args.command_parser
     if args.command == "generate":
         from t2mjax import constraints
@@ -312,8 +363,8 @@ def parse_args(argv=None):
             command_parser.error(f"argument --waypoints: {error} (T = --frames {args.frames})")
     elif args.command == "batch":
         try:
-            args.jobs_parsed = parse_jobs(args.jobs)
-        except ValueError as error:
+            args.jobs_parsed = read_jobs(args.jobs)
+        except (ValueError, UnicodeDecodeError) as error:
             command_parser.error(f"argument jobs: {error}")
     elif args.command == "render" and args.mp4 is None and args.gif is None:
         args.mp4 = str(pathlib.Path(args.clip).with_suffix(".mp4"))

@@ -1,4 +1,4 @@
-"""The four model components (clip, vq, gpt, controller) behind one protocol and one on-disk format.
+"""The model components (clip or text, vq, gpt, controller) behind one protocol and one on-disk format.
 
 Protocol: each model module has a frozen config class, `init(key, cfg) -> variables` (a flax variables dict,
 {'params': ...} plus any non-gradient collection) and `abstract(cfg)` (its ShapeDtypeStructs).
@@ -14,7 +14,7 @@ import dataclasses
 import json
 import os
 
-from t2mjax import checkpoint, clip, controller, gpt, vq
+from t2mjax import checkpoint, clip, controller, gpt, text_table, vq
 
 FORMAT = "t2mjax.component"
 VERSION = 1
@@ -34,6 +34,7 @@ KINDS = {
     "vq": Kind(vq.VQConfig, vq.init, vq.abstract),
     "gpt": Kind(gpt.GPTConfig, gpt.init, gpt.abstract),
     "controller": Kind(controller.ControllerConfig, controller.init, controller.abstract),
+    "text": Kind(text_table.TextTableConfig, text_table.init, text_table.abstract),
 }
 
 

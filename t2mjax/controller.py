@@ -29,6 +29,7 @@ STATE_FEATURES = 5  # x, z, t, cos head, sin head
 WAYPOINT_FEATURES = 4  # forward, left, dt, required speed
 SLOT_FEATURES = WAYPOINT_FEATURES + 1  # + valid
 NUM_OUTPUTS = 3  # speed, turn, delta
+MAX_FRAMES = 600  # the model card's longest clip ("Max frames (20-600)"); the engine's T never exceeds it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,7 @@ class ControllerConfig(DictConfig):
     pursuit_gain: float = 1.0  # prior turn pre-activation per radian of bearing
     pursuit_radius: float = 0.08  # m: lookahead distance; the prior turn fades out inside it
     pursuit_skip_frames: int = 3  # near waypoints due within this many frames are looked past
+    max_path_speed: float = 3.5  # m/s: the fastest path the controller was trained on (faster requests get a warning)
 
     def __post_init__(self):
         for name in ("caption_dim", "hidden_dim", "caption_embed_dim", "state_embed_dim", "next_embed_dim",
@@ -63,7 +65,11 @@ class ControllerConfig(DictConfig):
                 raise ValueError(f"ControllerConfig.{name}: must be an integer >= 1, got {value!r}")
         if not isinstance(self.pursuit_prior, bool):
             raise ValueError(f"ControllerConfig.pursuit_prior: must be a bool, got {self.pursuit_prior!r}")
-        for name in ("fps", "position_scale", "speed_scale", "max_turn_rate", "pursuit_gain", "pursuit_radius"):
+        if self.max_frames > MAX_FRAMES:
+            raise ValueError(f"ControllerConfig.max_frames: at most {MAX_FRAMES} (the longest clip the system is built "
+                             f"for), got {self.max_frames}")
+        for name in ("fps", "position_scale", "speed_scale", "max_turn_rate", "pursuit_gain", "pursuit_radius",
+                     "max_path_speed"):
             value = getattr(self, name)
             if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
                 raise ValueError(f"ControllerConfig.{name}: must be a finite number > 0, got {value!r}")

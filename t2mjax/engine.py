@@ -18,11 +18,13 @@ import numpy as np
 
 from t2mjax import buckets, continuation, pipeline, requests, vq
 from t2mjax import bundle as bundle_io
-from t2mjax.captions import CaptionEncoder
+from t2mjax.captions import CaptionEncoder, features_of
 from t2mjax.results import Clip
 from t2mjax.sharding import BatchSharding
+from t2mjax.text_table import TableEncoder
 
-COMPONENTS = ("clip", "vq", "gpt", "controller")
+COMPONENTS = ("vq", "gpt", "controller")
+TEXT_COMPONENTS = ("clip", "text")  # one of them: CLIP's text tower, or a table of training captions
 
 
 class Engine:
@@ -30,10 +32,13 @@ class Engine:
 
     def __init__(self, loaded, devices=None):
         missing = [name for name in COMPONENTS if name not in loaded.components]
-        if missing:
-            raise ValueError(f"bundle {loaded.path}: components: the engine needs {list(COMPONENTS)}, missing {missing}")
+        text = [name for name in TEXT_COMPONENTS if name in loaded.components]
+        if missing or not text:
+            raise ValueError(f"bundle {loaded.path}: components: the engine needs {list(COMPONENTS)} and one of "
+                             f"{list(TEXT_COMPONENTS)}; missing {missing + ([] if text else ['clip or text'])}")
         self.bundle = loaded
-        self.configs = {name: loaded.config(name) for name in COMPONENTS}
+        self.text_kind = text[0]
+        self.configs = {name: loaded.config(name) for name in COMPONENTS + (self.text_kind,)}
         self.layout = dict(loaded.layout)
         self.active_dims = tuple(int(d) for d in loaded.stats["ActiveDims"])
         self.sharding = BatchSharding(devices)
@@ -44,8 +49,11 @@ class Engine:
             gpt=loaded.variables("gpt"), vq=vq.inference_variables(loaded.variables("vq")),
             controller=loaded.variables("controller"), mean=mean, std=std,
             const_fill=np.asarray(loaded.stats["ConstFill"], np.float32)))
-        # On the device once: restored leaves are host arrays, and passing them to each call copied the tower.
-        self.captions = CaptionEncoder(self.sharding.replicate(loaded.variables("clip")), self.configs["clip"])
+        if self.text_kind == "clip":
+            # On the device once: restored leaves are host arrays, and passing them to each call copied the tower.
+            self.captions = CaptionEncoder(self.sharding.replicate(loaded.variables("clip")), self.configs["clip"])
+        else:
+            self.captions = TableEncoder(loaded.variables("text"), self.configs["text"])
         self._signatures = set()
 
     @classmethod
@@ -130,9 +138,9 @@ class Engine:
     # ------------------------------------------------------------------ generation
 
     def _request(self, rows):
-        return pipeline.Request(*self.sharding.shard((rows.caption, rows.waypoints, rows.mask, rows.T)))
+        return pipeline.Request(*self.sharding.shard((rows.caption, rows.waypoints, rows.mask, rows.T, rows.keys)))
 
-    def _follow_up_rounds(self, spec, request, out, key, batch):
+    def _follow_up_rounds(self, spec, request, out, batch):
         """Cap-and-reinfer rounds for the real rows whose body ran out: (out, rounds [padded])."""
         rounds = np.zeros(request.T.shape, np.int32)
         for round_index in range(1, pipeline.FOLLOW_UP_ROUNDS + 1):
@@ -141,16 +149,20 @@ class Engine:
             if not grow.any():
                 break
             rounds += grow
-            out = self._call("extend", pipeline.extend_jit, spec, request, out, self.sharding.shard(grow), key,
+            out = self._call("extend", pipeline.extend_jit, spec, request, out, self.sharding.shard(grow),
                              jnp.int32(round_index))
         return out, rounds
 
-    def generate(self, captions, constraint_lists, T, key):
+    def generate(self, captions, constraint_lists, T, key, min_batch=1):
         """A batch of clips (list of Clip): caption b walks through constraint_lists[b] for T (or T[b]) frames.
 
         One jitted first pass for the whole batch (controller -> body GPT -> VQ decode -> recompose), then at most
-        pipeline.FOLLOW_UP_ROUNDS jitted cap-and-reinfer rounds for the rows whose body ran out of travel. Row b's
-        randomness is (key, b): the same inputs in the same row give the same clip on any device count.
+        pipeline.FOLLOW_UP_ROUNDS jitted cap-and-reinfer rounds for the rows whose body ran out of travel.
+        `key` is one PRNG key (row b draws with fold_in(key, b)) or a list of one key per row. With per-row keys a
+        row's clip depends on its own caption, constraints, T and key only (not on its position or its batch
+        mates) at a given padded batch size; `min_batch` fixes that size (the batch pads to the bucket of
+        max(rows, min_batch)), which is how `t2mjax batch` makes a job's clip independent of its chunk. The same
+        inputs give the same clip on any device count.
         """
         captions = requests.check_captions(captions)
         constraint_lists = list(constraint_lists)
@@ -159,24 +171,30 @@ class Engine:
         for index, constraints in enumerate(constraint_lists):
             requests.check_constraints(constraints, self.max_waypoints, f"constraint_lists[{index}]")
         lengths = requests.check_lengths(T, len(captions), self.max_frames)
-        key = self.sharding.replicate(requests.check_key(key))
-        features, names = self.captions.features(captions)
-        rows = requests.pad_batch(features, constraint_lists, lengths, self.sharding.count, self.max_frames,
-                                  self.max_waypoints)
+        features, names = features_of(self.captions, captions)
+        rows = requests.pad_batch(features, constraint_lists, lengths, key, self.sharding.count, self.max_frames,
+                                  self.max_waypoints, min_batch=min_batch)
         spec, request = self.spec(rows.frames), self._request(rows)
-        out = self._call("first_pass", pipeline.first_pass_jit, spec, request, key)
-        out, rounds = self._follow_up_rounds(spec, request, out, key, rows.batch)
+        out = self._call("first_pass", pipeline.first_pass_jit, spec, request)
+        out, rounds = self._follow_up_rounds(spec, request, out, rows.batch)
         host = jax.tree_util.tree_map(np.asarray, out)
         return [self._clip(host, index, names[index], lengths[index], rows.waypoints[index][rows.mask[index]],
-                           rounds[index]) for index in range(rows.batch)]
+                           rounds[index], self._notes(names[index], constraint_lists[index]))
+                for index in range(rows.batch)]
+
+    def _notes(self, caption, constraints, start=None, frame_offset=0):
+        """What to tell the user about a row: the training caption a text table matched, unreachable waypoints."""
+        cfg = self.configs["controller"]
+        matched = (self.captions.note(caption),) if caption and hasattr(self.captions, "note") else ()
+        return matched + tuple(requests.speed_notes(constraints, cfg.max_path_speed, self.fps, start, frame_offset))
 
     @staticmethod
-    def _clip(host, index, name, length, waypoints, rounds):
+    def _clip(host, index, name, length, waypoints, rounds, notes=()):
         return Clip(caption=name, features=host.features[index, :length].astype(np.float32),
                     joints=host.joints[index, :length].astype(np.float32), valid_len=int(host.valid_len[index]),
                     path=host.P[index, :length], head=host.head[index, :length], delta=host.delta[index, :length],
                     waypoints=waypoints, tokens=host.ids[index, :host.lengths[index]],
-                    follow_up_rounds=int(rounds), tau=host.tau[index, :length].astype(np.float32))
+                    follow_up_rounds=int(rounds), tau=host.tau[index, :length].astype(np.float32), notes=notes)
 
     def continue_clip(self, clip, frame, caption, constraints, T, key):
         """Cap-and-reinfer (online adaptation): keep `clip`'s frames [0, frame), generate [frame, T) anew.
@@ -190,22 +208,22 @@ class Engine:
         requests.check_caption(caption)
         requests.check_constraints(constraints, self.max_waypoints)
         continuation.check_waypoints(constraints, frame, T)
-        key = self.sharding.replicate(requests.check_key(key))
-        features, names = self.captions.features([caption])
+        features, names = features_of(self.captions, [caption])
         start = continuation.start_of(clip, frame, pipeline.sampler_window(self.configs["gpt"]), self.frames_per_token)
         length = T - frame
-        rows = requests.pad_batch(features, [constraints], [length], self.sharding.count, self.max_frames,
+        rows = requests.pad_batch(features, [constraints], [length], key, self.sharding.count, self.max_frames,
                                   self.max_waypoints, frame_offset=frame)
         padded = len(rows.T)
         resume = pipeline.Continuation(*self.sharding.shard((
             np.tile(start.context[None], (padded, 1)), np.full((padded,), start.start_tau, np.float32),
             np.tile(start.start[None].astype(np.float32), (padded, 1)), np.full((padded,), start.heading, np.float32))))
         spec, request = self.continue_spec(rows.frames, len(start.context)), self._request(rows)
-        out = self._call("continue_pass", pipeline.continue_pass_jit, spec, request, resume, key)
-        out, rounds = self._follow_up_rounds(spec, request, out, key, 1)
+        out = self._call("continue_pass", pipeline.continue_pass_jit, spec, request, resume)
+        out, rounds = self._follow_up_rounds(spec, request, out, 1)
         waypoints = rows.waypoints[0][rows.mask[0]].copy()
         waypoints[:, 0] += frame
-        segment = self._clip(jax.tree_util.tree_map(np.asarray, out), 0, names[0], length, waypoints, rounds[0])
+        notes = self._notes(names[0], constraints, start.start, frame)
+        segment = self._clip(jax.tree_util.tree_map(np.asarray, out), 0, names[0], length, waypoints, rounds[0], notes)
         return continuation.join(clip, frame, start, segment, names[0], rounds[0], waypoints, self.frames_per_token)
 
     def feats369(self, caption_or_feature, constraints, T, key):
@@ -220,7 +238,7 @@ class Engine:
         padded = buckets.batch_bucket(1, self.sharding.count)
         caption_BC = np.zeros((padded, self.captions.width), np.float32)
         caption_BC[:1] = self.captions.encode([caption])
-        out = self._call("free_pass", pipeline.free_pass_jit, self.free_spec(), self.sharding.shard(caption_BC),
-                         self.sharding.replicate(requests.check_key(key)))
+        keys = self.sharding.shard(requests.row_keys(key, 1, padded))
+        out = self._call("free_pass", pipeline.free_pass_jit, self.free_spec(), self.sharding.shard(caption_BC), keys)
         frames = int(out.frames[0])
         return np.asarray(out.features[0, :frames], np.float32), frames

@@ -1,7 +1,16 @@
-"""Files from the engine: clip.npz, BVH, mp4/gif, and the `t2mjax generate` / `t2mjax batch` runs."""
+"""Files from the engine: clip.npz, BVH, mp4/gif, and the `t2mjax generate` / `t2mjax batch` runs.
 
+Every file is written under a staging name and renamed when complete, so a file with its final name is whole;
+`t2mjax batch` relies on that to resume: a job whose outputs exist (and whose npz records the same job and bundle)
+is done, a job with an npz but a missing render is only rendered, everything else runs.
+"""
+
+import dataclasses
+import hashlib
+import json
 import os
 import pathlib
+import tempfile
 
 import jax
 import jax.numpy as jnp
@@ -9,25 +18,32 @@ import numpy as np
 
 from t2mjax import buckets, motion
 from t2mjax.constraints import ConstraintList
-from t2mjax.engine import Engine
 
 DEFAULT_BATCH_SIZE = 16
+CLIP_SUFFIX = ".npz"
 
-def save_clip(path, clip_result, seed=None, fps=30.0):
+
+def save_clip(path, clip_result, seed=None, fps=30.0, job=None):
     """clip.npz: features [T, 369], joints [T, 30, 3], valid_len, controller_path [T, 2] (P), head, delta,
-    waypoints [K, 3], caption, tokens, fps, follow_up_rounds (and seed when given). The keys are the ones
-    t2mjax.render.render_clip_file reads."""
+    waypoints [K, 3], caption, tokens, fps, follow_up_rounds, notes (and seed, job when given). The keys are the
+    ones t2mjax.render.render_clip_file reads."""
     arrays = dict(features=clip_result.features, joints=clip_result.joints, valid_len=np.int32(clip_result.valid_len),
                   controller_path=clip_result.path, head=clip_result.head, delta=clip_result.delta,
                   waypoints=clip_result.waypoints, caption=np.str_(clip_result.caption), tokens=clip_result.tokens,
-                  fps=np.float32(fps), follow_up_rounds=np.int32(clip_result.follow_up_rounds))
+                  fps=np.float32(fps), follow_up_rounds=np.int32(clip_result.follow_up_rounds),
+                  notes=np.array(list(clip_result.notes), dtype=np.str_))
     if seed is not None:
         arrays["seed"] = np.int64(seed)
+    if job is not None:
+        arrays["job"] = np.str_(job)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     staging = path.with_name(f".{path.stem}.partial.npz")
-    np.savez(staging, **arrays)
-    os.replace(staging, path)
+    try:
+        np.savez(staging, **arrays)
+        os.replace(staging, path)
+    finally:
+        staging.unlink(missing_ok=True)
     return path
 
 
@@ -43,62 +59,241 @@ def write_bvh_for(path, features, joints, fps=30.0, units="m"):
     return bvh.write_bvh(path, np.asarray(joints, np.float64), rotations, fps=fps, units=units, tolerance_m=None)
 
 
-def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m"):
-    """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Returns the Clip."""
+def check_output_paths(paths, force=False):
+    """Check {label: path} (None = not asked for) before any work: every path a writable file name, none a
+    directory, none the same as another, none existing unless force. Returns {label: Path}."""
+    checked, seen = {}, {}
+    for label, path in paths.items():
+        if path is None:
+            continue
+        target = pathlib.Path(path)
+        if target.is_dir():
+            raise ValueError(f"{label} {path}: is a directory; give a file name")
+        if target.exists() and not force:
+            raise FileExistsError(f"{label} {path}: already exists (pass --force to overwrite)")
+        resolved = target.resolve()
+        if resolved in seen:
+            raise ValueError(f"{label} {path}: the same file as {seen[resolved]}")
+        seen[resolved] = label
+        ancestor = resolved.parent
+        while not ancestor.exists():
+            ancestor = ancestor.parent
+        if not ancestor.is_dir():
+            raise ValueError(f"{label} {path}: {ancestor} is a file, so the folder cannot be made")
+        try:  # a real probe: permissions alone do not say (root, read-only mounts, /proc)
+            tempfile.TemporaryFile(dir=ancestor).close()
+        except OSError as error:
+            raise ValueError(f"{label} {path}: {ancestor} is not writable ({error.strerror})") from None
+        checked[label] = target
+    if any(label in checked for label in ("--mp4", "--gif")):
+        _check_renderer()
+    return checked
+
+
+def _check_renderer():
+    try:
+        import imageio_ffmpeg
+        import matplotlib  # noqa: F401
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError) as error:
+        raise ValueError(f"--mp4/--gif: rendering needs matplotlib, imageio and ffmpeg (pip install 't2mjax[render]'):"
+                         f" {error}") from None
+
+
+def print_notes(name, clip_result):
+    for note in clip_result.notes:
+        print(f"{name}: warning: {note}")
+
+
+def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m",
+                      force=False):
+    """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Every output path is checked
+    before the bundle is loaded. Returns the Clip."""
+    from t2mjax.engine import Engine
+
+    check_output_paths({"--out": out, "--mp4": mp4, "--gif": gif, "--bvh": bvh}, force)
     engine = Engine.load(bundle_dir)
     waypoints = ConstraintList.empty() if waypoints is None else waypoints
-    result = engine.generate([caption], [waypoints], frames, jax.random.PRNGKey(seed))[0]
-    fps = engine.fps
-    save_clip(out, result, seed=seed, fps=fps)
+    result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)])[0]
+    save_clip(out, result, seed=seed, fps=engine.fps)
     print(f"{out}: {frames} frames, valid {result.valid_len}, {len(result.tokens)} body tokens "
           f"({result.follow_up_rounds} follow-up rounds)")
+    print_notes(out, result)
     if mp4 or gif:
         from t2mjax import render
 
         render.render_clip_file(out, mp4=mp4, gif=gif)
     if bvh:
-        deviation = write_bvh_for(bvh, result.features, result.joints, fps=fps, units=bvh_units)
+        deviation = write_bvh_for(bvh, result.features, result.joints, fps=engine.fps, units=bvh_units)
         print(f"{bvh}: rotation-driven pose, {deviation:.3g} m from the generated joint positions")
     return result
 
 
-def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False):
-    """`t2mjax batch`: jobs (cli.parse_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh).
+# ---------------------------------------------------------------------- batch runs
 
-    Jobs are grouped by (seed, frame bucket, waypoint bucket) and run batch_size at a time, one jitted first
-    pass per group chunk; a job's seed keys its group, and its row in the chunk picks its draws.
+
+@dataclasses.dataclass
+class BatchReport:
+    done: list = dataclasses.field(default_factory=list)  # job names generated (or rendered) in this run
+    skipped: list = dataclasses.field(default_factory=list)  # complete before this run
+    failed: list = dataclasses.field(default_factory=list)  # (name, reason)
+    interrupted: bool = False
+
+    def summary(self):
+        line = f"t2mjax batch: {len(self.done)} done, {len(self.skipped)} skipped (already complete), " \
+               f"{len(self.failed)} failed" + (" (interrupted: rerun to resume)" if self.interrupted else "")
+        return "\n".join([f"failed {name}: {reason}" for name, reason in self.failed] + [line])
+
+
+def bundle_fingerprint(bundle_dir):
+    """sha256 of the bundle's manifest (which holds the checksum of every component and stats file)."""
+    from t2mjax.checkpoint import file_hash
+
+    return file_hash(os.path.join(bundle_dir, "manifest.json"))
+
+
+def job_fingerprint(job, bundle):
+    """What makes a job's clip: its caption, waypoints, frames, seed and the bundle."""
+    waypoints = [[item.frame, *item.value] for item in job["waypoints"]]
+    spec = json.dumps({"caption": job["caption"], "waypoints": waypoints, "frames": job["frames"],
+                       "seed": job["seed"], "bundle": bundle}, sort_keys=True)
+    return hashlib.sha256(spec.encode()).hexdigest()
+
+
+def _job_outputs(out_dir, job, mp4, bvh):
+    base = pathlib.Path(out_dir) / job["name"]
+    outputs = {"npz": base.with_suffix(CLIP_SUFFIX)}
+    if mp4:
+        outputs["mp4"] = base.with_suffix(".mp4")
+    if bvh:
+        outputs["bvh"] = base.with_suffix(".bvh")
+    return outputs
+
+
+def _recorded_job(npz_path):
+    """The job fingerprint a clip file records, or None when it cannot be read."""
+    try:
+        with np.load(npz_path) as data:
+            return str(data["job"]) if "job" in data.files and data["features"].ndim == 2 else None
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+
+
+def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False):
+    """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in out_dir."""
+    generate, render, complete, failed = [], [], [], []
+    for job in jobs:
+        outputs = _job_outputs(out_dir, job, mp4, bvh)
+        fingerprint = job_fingerprint(job, bundle)
+        if force or not outputs["npz"].exists():
+            generate.append(job)
+        elif _recorded_job(outputs["npz"]) != fingerprint:
+            failed.append((job["name"], f"{outputs['npz']} exists but was not made by this job with this bundle "
+                                        f"(pass --force to replace it)"))
+        elif all(path.exists() for path in outputs.values()):
+            complete.append(job)
+        else:
+            render.append(job)
+    return generate, render, complete, failed
+
+
+def _write_job(job, result, out_dir, fps, bundle, mp4, bvh):
+    from t2mjax import render
+
+    outputs = _job_outputs(out_dir, job, mp4, bvh)
+    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle))
+    _render_job(job, outputs, fps, result.features, result.joints, render)
+
+
+def _render_job(job, outputs, fps, features=None, joints=None, render=None):
+    if render is None:
+        from t2mjax import render
+    if "mp4" in outputs and not outputs["mp4"].exists():
+        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]))
+    if "bvh" in outputs and not outputs["bvh"].exists():
+        if features is None:
+            with np.load(outputs["npz"]) as data:
+                features, joints = data["features"], data["joints"]
+        write_bvh_for(outputs["bvh"], features, joints, fps=fps)
+
+
+def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
+                            problems=(), progress=True):
+    """`t2mjax batch`: jobs (cli.read_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh); returns a BatchReport.
+
+    Every job is checked before anything is generated; a job that breaks a rule, or fails at run time, is reported
+    by name and the others still run. A rerun resumes: complete jobs are skipped, nothing is redone. Jobs are
+    grouped by (frame bucket, waypoint bucket) and run batch_size at a time, each chunk padded to batch_size rows
+    and each job drawing with its own PRNGKey(seed): a job's clip is the same whatever jobs share its chunk.
     """
     from tqdm import tqdm
 
-    from t2mjax import render
+    from t2mjax.engine import Engine
 
     batch_size = DEFAULT_BATCH_SIZE if batch_size is None else batch_size
+    report = BatchReport(failed=list(problems))
     out_dir = pathlib.Path(out_dir)
-    planned = [out_dir / f"{job['name']}{suffix}" for job in jobs
-               for suffix in (".npz",) + ((".mp4",) if mp4 else ()) + ((".bvh",) if bvh else ())]
-    existing = [str(p) for p in planned if p.exists()]
-    if existing and not force:
-        raise FileExistsError(f"{existing[0]}: already exists ({len(existing)} outputs do; pass --force to overwrite)")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise ValueError(f"--out {out_dir}: is a file; give a directory")
+    bundle = bundle_fingerprint(bundle_dir)
+    to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force)
+    report.skipped += [job["name"] for job in complete]
+    report.failed += failed
+    if not to_generate and not to_render:
+        return report
     out_dir.mkdir(parents=True, exist_ok=True)
     engine = Engine.load(bundle_dir)
-    fps = engine.fps
+    runnable = []
+    for job in to_generate:
+        if job["frames"] > engine.max_frames or len(job["waypoints"]) > engine.max_waypoints:
+            report.failed.append((job["name"], f"frames {job['frames']} / {len(job['waypoints'])} waypoints exceed the "
+                                               f"bundle's limits max_frames = {engine.max_frames}, max_waypoints = "
+                                               f"{engine.max_waypoints}"))
+        else:
+            runnable.append(job)
     groups = {}
-    for job in jobs:
-        bucket = (job["seed"], buckets.frame_bucket(job["frames"], engine.max_frames),
+    for job in runnable:
+        bucket = (buckets.frame_bucket(job["frames"], engine.max_frames),
                   buckets.waypoint_bucket(max(1, len(job["waypoints"])), engine.max_waypoints))
         groups.setdefault(bucket, []).append(job)
-    with tqdm(total=len(jobs), unit="clip", desc="t2mjax batch") as progress:
-        for (seed, _, _), members in groups.items():
-            for start in range(0, len(members), batch_size):
-                chunk = members[start:start + batch_size]
-                results = engine.generate([j["caption"] for j in chunk], [j["waypoints"] for j in chunk],
-                                          [j["frames"] for j in chunk], jax.random.PRNGKey(seed))
-                for job, result in zip(chunk, results):
-                    target = out_dir / f"{job['name']}.npz"
-                    save_clip(target, result, seed=seed, fps=fps)
-                    if mp4:
-                        render.render_clip_file(target, mp4=str(out_dir / f"{job['name']}.mp4"))
-                    if bvh:
-                        write_bvh_for(out_dir / f"{job['name']}.bvh", result.features, result.joints, fps=fps)
-                progress.update(len(chunk))
-    return len(jobs)
+    try:
+        for job in to_render:
+            _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
+            report.done.append(job["name"])
+        with tqdm(total=len(runnable), unit="clip", desc="t2mjax batch", disable=not progress) as bar:
+            for members in groups.values():
+                for start in range(0, len(members), batch_size):
+                    chunk = members[start:start + batch_size]
+                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report)
+                    bar.update(len(chunk))
+    except KeyboardInterrupt:
+        report.interrupted = True
+    return report
+
+
+def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report):
+    """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
+    def generate(jobs):
+        return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
+                               [j["frames"] for j in jobs], [jax.random.PRNGKey(j["seed"]) for j in jobs],
+                               min_batch=batch_size)
+
+    try:
+        pairs = list(zip(chunk, generate(chunk)))
+    except (ValueError, RuntimeError) as error:
+        if len(chunk) == 1:
+            report.failed.append((chunk[0]["name"], str(error)))
+            return
+        for job in chunk:
+            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report)
+        return
+    for job, result in pairs:
+        try:
+            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh)
+        except (ValueError, OSError) as error:
+            report.failed.append((job["name"], str(error)))
+            continue
+        for note in result.notes:
+            print(f"{job['name']}: warning: {note}")
+        report.done.append(job["name"])

@@ -6,7 +6,7 @@ N body tokens (the token buffer), F body frames (4 N), C caption feature width, 
 Everything static lives in one hashable PipelineSpec, so jax.jit caches one executable per spec and input
 shapes; weights and requests are arguments (flax struct dataclasses), never closures. docs/PIPELINE.md states
 the body-length rule (first pass, then at most FOLLOW_UP_ROUNDS cap-and-reinfer rounds), the randomness
-(round r samples with fold_in(key, r); row b's draws depend on (key, b) only) and the continuation pass.
+(each row has its own key; round r samples with fold_in(key_b, r)) and the continuation pass.
 """
 
 import dataclasses
@@ -70,6 +70,11 @@ class Request:
     waypoints: jax.Array  # [B, K, 3] rows (frame, x, z), padded
     mask: jax.Array  # [B, K] bool: real rows
     T: jax.Array  # [B] int32: each row's clip length (<= the frame bucket)
+    keys: jax.Array  # [B, 2] uint32: each row's PRNG key (its draws depend on it alone)
+
+    def round_keys(self, round_index):
+        """The rows' keys for sampling round r: fold_in(key_b, r)."""
+        return sampling.fold_rows(sampling.row_keys(self.keys, self.keys.shape[0]), round_index)
 
 
 @struct.dataclass
@@ -172,12 +177,14 @@ def place_on_path(spec, body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B, start
     s_ctrl_BT = warp.arc_length(P_BT2) + _arc_length_at(s_body_BF, start_tau_B)[:, None]
     tau_BT = warp.a_warp(s_body_BF, s_ctrl_BT)
     target_BT = angles.theta_target(head_BT, delta_BT, spec.face_sign)
-    out_BT_ = warp.place(body_BF_, tau_BT, P_BT2, target_BT, warp.valid_length(s_body_BF, s_ctrl_BT), spec.fps)
-    # The body's held tail (past its last token) only adds time terms: the real end is frame frames_B - 1.
+    # The body's held tail (past its last token) only adds time terms: the real end is frame frames_B - 1. Frames
+    # from T on are the bucket's padding: the valid length stops there, so no valid frame (not even the last
+    # one's velocity) depends on them.
     s_end_B1 = jnp.take_along_axis(s_body_BF, frames_B[:, None] - 1, axis=1)
     in_clip_BT = jnp.arange(spec.frames)[None, :] < T_B[:, None]
     valid_B = jnp.maximum(jnp.sum((s_ctrl_BT <= s_end_B1) & in_clip_BT, axis=1), 1)
-    return hold_after(out_BT_, valid_B), valid_B, hold_after(tau_BT, valid_B)
+    out_BT_ = warp.place(body_BF_, tau_BT, P_BT2, target_BT, valid_B, spec.fps)
+    return out_BT_, valid_B, hold_after(tau_BT, valid_B)
 
 
 def _finish(spec, weights, ids_BN, lengths_B, paths, T_B, start_tau_B):
@@ -189,10 +196,10 @@ def _finish(spec, weights, ids_BN, lengths_B, paths, T_B, start_tau_B):
                       tau=tau_BT, start_tau=start_tau_B)
 
 
-def first_pass(spec, weights, request, key):
+def first_pass(spec, weights, request):
     """Controller rollout -> body GPT (ceil(T_b / 4) tokens per row, sliding window) -> VQ decode -> recompose."""
     paths = controller_paths(spec, weights, request)
-    sampled = gpt.sample(weights.gpt, spec.gpt, request.caption, jax.random.fold_in(key, 0),
+    sampled = gpt.sample(weights.gpt, spec.gpt, request.caption, request.round_keys(0),
                          spec.options(spec.first_tokens, spec.first_tokens), limits_B=tokens_for(spec.vq, request.T))
     batch = request.caption.shape[0]
     # Decode and recompose the sampled tokens alone: the rest of the buffer is padding in this pass, and
@@ -202,13 +209,13 @@ def first_pass(spec, weights, request, key):
     return out.replace(ids=buffer_BN)
 
 
-def continue_pass(spec, weights, request, continuation, key):
+def continue_pass(spec, weights, request, continuation):
     """A new segment inside an old clip: the controller from (start, start_heading), the body GPT continuing the
     old tokens under the new caption, the recompose from body frame start_tau of that decode."""
     paths = controller_paths(spec, weights, request, continuation.start, continuation.start_heading)
     context = spec.context_tokens
     more = gpt.continue_sample(weights.gpt, spec.gpt, request.caption, continuation.context, context,
-                               jax.random.fold_in(key, 0), spec.options(spec.first_tokens, spec.first_tokens))
+                               request.round_keys(0), spec.options(spec.first_tokens, spec.first_tokens))
     batch = request.caption.shape[0]
     ids_BN = (jnp.full((batch, spec.max_tokens), spec.gpt.pad_id, jnp.int32).at[:, :context].set(continuation.context)
               .at[:, context:context + spec.first_tokens].set(more.ids))
@@ -216,13 +223,13 @@ def continue_pass(spec, weights, request, continuation, key):
     return _finish(spec, weights, ids_BN, lengths_B, paths, request.T, continuation.start_tau)
 
 
-def extend(spec, weights, request, previous, grow_B, key, round_index):
+def extend(spec, weights, request, previous, grow_B, round_index):
     """One cap-and-reinfer round: rows with grow_B get ceil(T_b / 4) more tokens; then decode and recompose."""
     lengths_B = previous.lengths
     prefix_BW = jnp.take_along_axis(previous.ids, lengths_B[:, None] - spec.keep + jnp.arange(spec.keep)[None, :], axis=1)
     limits_B = jnp.where(grow_B, tokens_for(spec.vq, request.T), 0)  # T_b <= the bucket, so <= follow_tokens
     more = gpt.continue_sample(weights.gpt, spec.gpt, request.caption, prefix_BW, spec.keep,
-                               jax.random.fold_in(key, round_index), spec.options(spec.follow_tokens, spec.follow_tokens),
+                               request.round_keys(round_index), spec.options(spec.follow_tokens, spec.follow_tokens),
                                limits_B=limits_B)
     appended_BN = jax.vmap(lambda row, new, start: jax.lax.dynamic_update_slice(row, new, (start,)))(
         previous.ids, more.ids, lengths_B)
@@ -232,9 +239,10 @@ def extend(spec, weights, request, previous, grow_B, key, round_index):
                    previous.start_tau)
 
 
-def free_pass(spec, weights, caption_BC, key):
+def free_pass(spec, weights, caption_BC, keys_B):
     """The body alone (no controller): natural END, at most max_tokens; its own root."""
-    sampled = gpt.sample(weights.gpt, spec.gpt, caption_BC, jax.random.fold_in(key, 0), spec.options(spec.max_tokens, 1))
+    keys_B = sampling.fold_rows(sampling.row_keys(keys_B, caption_BC.shape[0]), 0)
+    sampled = gpt.sample(weights.gpt, spec.gpt, caption_BC, keys_B, spec.options(spec.max_tokens, 1))
     body_BF_, frames_B = decode_body(spec, weights, sampled.ids, sampled.lengths)
     return FreeOutput(features=body_BF_, frames=frames_B, ids=sampled.ids, lengths=sampled.lengths,
                       joints=motion.features_to_joints(body_BF_))

@@ -12,6 +12,7 @@ Views are true projections of the right-handed, Y-up world: "top" looks down -Y 
 +Y up.
 """
 
+import os
 import pathlib
 
 import numpy as np
@@ -168,17 +169,29 @@ def render_clip(joints, path=None, waypoints=None, controller_path=None, out="cl
         raise ValueError(f"fps: must be a positive number, got {fps!r}")
     frames = iter_frames(joints, path, waypoints, controller_path, view, size, title)
     first = next(frames)  # validates the inputs before any file is created
+    # Written under a staging name and renamed at the end: an interrupted or failed render leaves no file that
+    # looks finished (a rerun of `t2mjax batch` trusts the files it finds).
+    staging = [target.with_name(f".{target.stem}.partial{target.suffix}") for target in outs]
     writers = []
     try:
-        for target in outs:
-            target.parent.mkdir(parents=True, exist_ok=True)
-            writers.append(_open_writer(target, fps))
-        for frame in _chain(first, frames):
+        try:
+            for target in staging:
+                target.parent.mkdir(parents=True, exist_ok=True)
+                writers.append(_open_writer(target, fps))
+            for frame in _chain(first, frames):
+                for writer in writers:
+                    writer.append_data(frame)
+        finally:
             for writer in writers:
-                writer.append_data(frame)
+                writer.close()
+        for target, final in zip(staging, outs):
+            os.replace(target, final)
+    except (OSError, RuntimeError) as error:  # ffmpeg's and the file system's failures, with the path named
+        raise ValueError(f"render: could not write {', '.join(map(str, outs))} ({type(error).__name__}: "
+                         f"{str(error).strip().splitlines()[0] if str(error).strip() else ''})") from None
     finally:
-        for writer in writers:
-            writer.close()
+        for target in staging:
+            target.unlink(missing_ok=True)
     return outs
 
 

@@ -15,15 +15,28 @@ from t2mjax import buckets
 from t2mjax.constraints import ConstraintList
 
 
-def check_key(key):
+def check_key(key, field="key"):
     """One PRNG key as uint32 [2] (jax.random.PRNGKey(seed) or jax.random.key(seed))."""
     if hasattr(key, "dtype") and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
     key = jnp.asarray(key)
     if key.shape != (2,) or key.dtype != jnp.uint32:
-        raise ValueError(f"key: expected one PRNG key (jax.random.PRNGKey(seed) or jax.random.key(seed)), "
+        raise ValueError(f"{field}: expected one PRNG key (jax.random.PRNGKey(seed) or jax.random.key(seed)), "
                          f"got shape {key.shape} dtype {key.dtype}")
     return key
+
+
+def row_keys(key, batch, padded):
+    """Each row's key, uint32 [padded, 2]. `key` is one key (row b gets fold_in(key, b): a row's draws depend on
+    its position) or a list of `batch` keys (a row's draws depend on its own key only)."""
+    if isinstance(key, (list, tuple)):
+        if len(key) != batch:
+            raise ValueError(f"key: got {len(key)} keys for {batch} rows (give one key, or one per row)")
+        rows = [np.asarray(check_key(k, f"key[{index}]")) for index, k in enumerate(key)]
+        return np.stack(rows + [rows[0]] * (padded - batch)).astype(np.uint32)
+    key = jax.random.wrap_key_data(check_key(key))
+    folded = jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(padded))
+    return np.asarray(jax.random.key_data(folded), np.uint32)
 
 
 def check_caption(caption, field="caption"):
@@ -76,13 +89,16 @@ class PaddedBatch:
     waypoints: np.ndarray  # [B, K, 3] float32, sorted by frame
     mask: np.ndarray  # [B, K] bool
     T: np.ndarray  # [B] int32
+    keys: np.ndarray  # [B, 2] uint32
 
 
-def pad_batch(features_BC, constraint_lists, lengths, num_devices, max_frames, max_waypoints, frame_offset=0):
+def pad_batch(features_BC, constraint_lists, lengths, key, num_devices, max_frames, max_waypoints, frame_offset=0,
+              min_batch=1):
     """Pad validated rows to (batch, frame, waypoint) buckets. Waypoints of row b are checked against its T
-    (`frame_offset` is subtracted from their frames: a continuation numbers its segment from 0)."""
+    (`frame_offset` is subtracted from their frames: a continuation numbers its segment from 0). The batch pads to
+    the bucket of max(rows, min_batch): a fixed min_batch makes every call of a job list one shape."""
     batch = len(lengths)
-    padded = buckets.batch_bucket(batch, num_devices)
+    padded = buckets.batch_bucket(max(batch, min_batch), num_devices)
     count = buckets.waypoint_bucket(max(1, max(len(c) for c in constraint_lists)), max_waypoints)
     waypoints = np.zeros((padded, count, 3), np.float32)
     mask = np.zeros((padded, count), bool)
@@ -97,4 +113,26 @@ def pad_batch(features_BC, constraint_lists, lengths, num_devices, max_frames, m
     T = np.full((padded,), lengths[0], np.int32)
     T[:batch] = lengths
     return PaddedBatch(batch=batch, frames=buckets.frame_bucket(max(lengths), max_frames), caption=caption,
-                       waypoints=waypoints, mask=mask, T=T)
+                       waypoints=waypoints, mask=mask, T=T, keys=row_keys(key, batch, padded))
+
+
+def speed_notes(constraints, max_speed, fps, start=None, frame_offset=0):
+    """Warnings for waypoints the path cannot reach at the speeds the controller was trained on.
+
+    The path starts at the frame-0 waypoint, else at `start` (default the origin) at frame `frame_offset`; each
+    waypoint needs the straight-line speed from the one before it. A request beyond `max_speed` (m/s) is kept,
+    not refused: the controller tries, and misses by how much the note says."""
+    rows = sorted((item.frame, item.value) for item in constraints)
+    previous = (frame_offset, tuple(start) if start is not None else (0.0, 0.0))
+    if rows and rows[0][0] == frame_offset:
+        previous = rows.pop(0)
+    notes = []
+    for frame, value in rows:
+        distance = float(np.hypot(value[0] - previous[1][0], value[1] - previous[1][1]))
+        speed = distance * fps / max(frame - previous[0], 1)
+        if speed > max_speed:
+            notes.append(f"the waypoint at frame {frame} is {distance:.3g} m from the one before (frame {previous[0]}):"
+                         f" {speed:.3g} m/s, beyond the {max_speed:g} m/s the controller was trained on; the path "
+                         f"will likely miss it")
+        previous = (frame, value)
+    return notes

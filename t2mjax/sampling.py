@@ -56,8 +56,23 @@ class SampleOutput(NamedTuple):
     steps: jax.Array  # [] int32, loop iterations run (< M when every row ended early)
 
 
-def choose_tokens(logits_BV, key, options, num_tokens, end_id):
-    """Pick one token per row from `logits_BV`, given that `num_tokens` tokens already exist."""
+def row_keys(key, batch):
+    """One PRNG key per row, [B] typed keys: a [B] key array as it is, one key as fold_in(key, b) for row b."""
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if not jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.wrap_key_data(key.astype(jnp.uint32))
+    if key.ndim == 1:
+        return key
+    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(batch))
+
+
+def fold_rows(keys_B, data):
+    """fold_in(key_b, data) for every row's key."""
+    return jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys_B, data)
+
+
+def choose_tokens(logits_BV, keys_B, options, num_tokens, end_id):
+    """Pick one token per row from `logits_BV` with that row's key, given that `num_tokens` tokens already exist."""
     logits_BV = logits_BV.astype(jnp.float32)
     classes_V = jnp.arange(logits_BV.shape[-1])
     end_forbidden = num_tokens < options.min_tokens
@@ -75,7 +90,7 @@ def choose_tokens(logits_BV, key, options, num_tokens, end_id):
         kept_BV = mass_before_BV < options.top_p
         threshold_B1 = jnp.min(jnp.where(kept_BV, sorted_BV, jnp.inf), axis=-1, keepdims=True)
         logits_BV = jnp.where(logits_BV < threshold_B1, -jnp.inf, logits_BV)
-    return jax.random.categorical(key, logits_BV, axis=-1).astype(jnp.int32)
+    return jax.vmap(jax.random.categorical)(keys_B, logits_BV).astype(jnp.int32)
 
 
 @struct.dataclass
@@ -90,7 +105,7 @@ class SamplerState:
     lengths: jax.Array  # [B] tokens before END (or the row's limit)
 
 
-def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_BP, max_context, end_id, pad_id,
+def sample_loop(step_fn, refill_fn, logits_BV, cache, keys_B, options, *, context_BP, max_context, end_id, pad_id,
                 limits_B=None):
     """Run the sampler: (SampleOutput with ids [B, options.max_tokens], the final cache).
 
@@ -101,9 +116,11 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     logits_BV are the logits for the first new token (after the prefill of the condition and the P
     context tokens, which sit at positions 1..P). `max_context` is how many tokens fit after the
     condition (block_size - 1). When a new token does not fit, refill_fn rebuilds the context from the
-    last `options.window` tokens (the given context counts as history). Step n uses fold_in(key, n).
+    last `options.window` tokens (the given context counts as history). keys_B are the rows' keys ([B], or one
+    key: row_keys); row b's step n draws with fold_in(keys_B[b], n), so a row's tokens depend on its own key.
     """
     batch, num_context = context_BP.shape
+    keys_B = row_keys(keys_B, batch)
     max_tokens, window = options.max_tokens, options.window
     if num_context > max_context:
         raise ValueError(f"context_BP: {num_context} tokens exceed max_context = {max_context}")
@@ -120,10 +137,10 @@ def sample_loop(step_fn, refill_fn, logits_BV, cache, key, options, *, context_B
     limits_B = jnp.clip(jnp.asarray(limits_B, jnp.int32), 0, max_tokens)
 
     def draw(state, logits_BV):
-        """The state after drawing token number state.num_tokens (key fold_in(key, n)) for every row. A row that
+        """The state after drawing token number state.num_tokens (keys fold_in(key_b, n)) for every row. A row that
         draws END, or reaches its limit, is done: its later draws are stored as PAD, its length is fixed."""
         num_tokens = state.num_tokens
-        token_B = choose_tokens(logits_BV, jax.random.fold_in(key, num_tokens), options, num_tokens, end_id)
+        token_B = choose_tokens(logits_BV, fold_rows(keys_B, num_tokens), options, num_tokens, end_id)
         ends_now_B = ~state.done & (token_B == end_id)
         done_B = state.done | ends_now_B
         token_B = jnp.where(done_B, pad_id, token_B)

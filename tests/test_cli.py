@@ -92,7 +92,13 @@ def record_calls(monkeypatch):
     calls = []
 
     def fake_library_function(module_name, function_name, command):
-        return lambda *args, **kwargs: calls.append((module_name, function_name, args, kwargs))
+        def call(*args, **kwargs):
+            calls.append((module_name, function_name, args, kwargs))
+            if function_name == "generate_batch_to_files":  # what the batch command prints and exits with
+                from t2mjax.outputs import BatchReport
+
+                return BatchReport(failed=list(kwargs["problems"]))
+        return call
 
     monkeypatch.setattr(cli, "_library_function", fake_library_function)
     return calls
@@ -132,30 +138,43 @@ def test_batch_parses_jobs(bundle_dir, tmp_path, monkeypatch, capsys):
     code, _, _ = run_main(["batch", jobs, "--bundle", bundle_dir, "--out", str(tmp_path / "out")], capsys)
     assert code == 0
     parsed = calls[0][3]["jobs"]
+    assert calls[0][3]["problems"] == []
     assert [(c.frame, *c.value) for c in parsed[0].pop("waypoints")] == [(0, 0.0, 0.0), (99, 1.0, 2.0)]
     assert parsed[0] == {"caption": "walk", "frames": 100, "seed": 3, "name": "a"}
     assert [(c.frame, *c.value) for c in parsed[1]["waypoints"]] == [(0, 0.0, 0.0), (10, 1.0, 1.0)]
     assert parsed[1]["frames"] == cli.DEFAULT_FRAMES and parsed[1]["name"] == "job00001"
 
 
-@pytest.mark.parametrize("lines,message", [
-    (['{"caption": "walk"', ], r"jobs.jsonl:1: not valid JSON"),
-    ([{"caption": "walk"}, {"caption": ""}], r"jobs.jsonl:2: caption must be a non-empty string"),
-    ([{"caption": "walk", "frames": 0}], r"jobs.jsonl:1: frames must be an integer >= 1, got 0"),
-    ([{"caption": "walk", "frames": 50, "waypoints": "0,0,0;50,1,1"}],
+@pytest.mark.parametrize("lines,label,message", [
+    (['{"caption": "walk"', ], "jobs.jsonl:1", r"not valid JSON"),
+    ([{"caption": "walk"}, {"caption": ""}], "jobs.jsonl:2", r"jobs.jsonl:2: caption must be a non-empty string"),
+    ([{"caption": "walk", "frames": 0, "name": "w"}], "w", r"jobs.jsonl:1: frames must be an integer >= 1, got 0"),
+    ([{"caption": "walk", "frames": 50, "waypoints": "0,0,0;50,1,1"}], "jobs.jsonl:1",
      r"jobs.jsonl:1: constraints\[1\]: frame 50 is outside \[0, T-1\] = \[0, 49\]"),
-    ([{"caption": "walk", "waypoints": "0,0"}], r"jobs.jsonl:1: waypoints\[0\]: expected 'frame,x,z'"),
-    ([{"caption": "walk", "waypoints": [[0, 0]]}], r"jobs.jsonl:1: waypoints: expected 'frame,x,z;...' or"),
-    ([{"caption": "walk", "waypoints": [[1.5, 0, 0]]}], r"jobs.jsonl:1: constraints\[0\]: frame must be an integer"),
-    ([{"caption": "walk", "speed": 2}], r"jobs.jsonl:1: unknown keys \['speed'\]"),
-    ([{"caption": "a", "name": "x"}, {"caption": "b", "name": "x"}], r"job names must be unique; repeated: \['x'\]"),
-    ([""], r"no jobs"),
+    ([{"caption": "walk", "waypoints": "0,0"}], "jobs.jsonl:1", r"jobs.jsonl:1: waypoints\[0\]: expected 'frame,x,z'"),
+    ([{"caption": "walk", "waypoints": [[0, 0]]}], "jobs.jsonl:1", r"jobs.jsonl:1: waypoints: expected 'frame,x,z;...' or"),
+    ([{"caption": "walk", "waypoints": [[1.5, 0, 0]]}], "jobs.jsonl:1",
+     r"jobs.jsonl:1: constraints\[0\]: frame must be an integer"),
+    ([{"caption": "walk", "speed": 2}], "jobs.jsonl:1", r"jobs.jsonl:1: unknown keys \['speed'\]"),
+    ([{"caption": "a", "name": "x"}, {"caption": "b", "name": "x"}], "x", r"job names must be unique; 'x' is line 1's"),
 ])
-def test_batch_job_errors(bundle_dir, tmp_path, capsys, lines, message):
-    jobs = write_jobs(tmp_path / "jobs.jsonl", lines)
+def test_batch_job_errors_are_named_and_the_others_still_run(bundle_dir, tmp_path, monkeypatch, capsys, lines, label,
+                                                             message):
+    calls = record_calls(monkeypatch)
+    jobs = write_jobs(tmp_path / "jobs.jsonl", lines + [{"caption": "a good job", "name": "good"}])
     code, _, err = run_main(["batch", jobs, "--bundle", bundle_dir, "--out", str(tmp_path / "out")], capsys)
-    assert code == 2
-    assert re.search(message, err), err
+    assert code == 1  # something failed
+    [(_, _, _, kwargs)] = calls
+    assert "good" in [job["name"] for job in kwargs["jobs"]]
+    [(name, reason)] = kwargs["problems"]
+    assert name.endswith(label) and re.search(message, reason), (name, reason)
+    assert f"failed {name}: " in err and "1 failed" in err
+
+
+def test_an_empty_job_file_is_an_argument_error(bundle_dir, tmp_path, capsys):
+    jobs = write_jobs(tmp_path / "jobs.jsonl", [""])
+    code, _, err = run_main(["batch", jobs, "--bundle", bundle_dir, "--out", str(tmp_path / "out")], capsys)
+    assert code == 2 and "no jobs" in err
 
 
 def test_other_subcommand_argument_errors(bundle_dir, tmp_path, capsys):

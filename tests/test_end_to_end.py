@@ -90,5 +90,7 @@ def test_batch_cli_writes_one_clip_per_job(tiny_bundle, tmp_path):
         assert data["features"].shape == (frames, motion.NUM_FEATURES)
         valid = int(data["valid_len"])
         np.testing.assert_allclose(data["features"][:valid, [0, 2]], data["controller_path"][:valid], atol=1e-5, rtol=0)
-    # outputs are never overwritten silently
-    assert cli.main(["batch", str(jobs), "--bundle", tiny_bundle["bundle"], "--out", str(tmp_path / "out")]) == 1
+    # a rerun finds every job complete and redoes nothing
+    stamps = {path.name: path.stat().st_mtime_ns for path in (tmp_path / "out").iterdir()}
+    assert cli.main(["batch", str(jobs), "--bundle", tiny_bundle["bundle"], "--out", str(tmp_path / "out")]) == 0
+    assert {path.name: path.stat().st_mtime_ns for path in (tmp_path / "out").iterdir()} == stamps

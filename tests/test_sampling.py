@@ -10,7 +10,7 @@ import scipy.stats
 import torch
 
 from t2mjax import gpt
-from t2mjax.sampling import SamplerOptions, choose_tokens, sample_loop
+from t2mjax.sampling import SamplerOptions, choose_tokens, row_keys, sample_loop
 from t2mjax.testing.configs import tiny_gpt
 from tests.gpt_helpers import build, reference_logits
 
@@ -167,8 +167,8 @@ def chi_square_pvalue(samples, probs):
 def test_temperature_top_k_top_p_distributions():
     logits_V = jnp.array([2.0, 1.5, 1.0, 0.2, -0.5, -1.0, 0.0, 0.5])
     logits_BV = jnp.tile(logits_V, (6000, 1))
-    key = jax.random.key(11)
-    draw = lambda **kw: np.asarray(choose_tokens(logits_BV, key, SamplerOptions(**kw), 0, END))
+    keys = row_keys(jax.random.key(11), len(logits_BV))
+    draw = lambda **kw: np.asarray(choose_tokens(logits_BV, keys, SamplerOptions(**kw), 0, END))
 
     tempered = np.asarray(jax.nn.softmax(logits_V / 0.7))
     assert chi_square_pvalue(draw(temperature=0.7), tempered) > ALPHA

@@ -54,6 +54,8 @@ def stop(app):
 def serve(bundle_dir=None, host=DEFAULT_HOST, port=DEFAULT_PORT):
     """Serve the demo until Ctrl-C or SIGTERM (a background job ignores SIGINT), then stop the server."""
     app = start(bundle_dir, host, port)
+    if app.server.get_port() != port:  # viser moves to the next free port when the asked one is busy
+        print(f"t2mjax demo: port {port} is busy; serving on port {app.server.get_port()} instead")
     print(f"t2mjax demo: http://{host}:{app.server.get_port()}  ({app.engine.segment_frames} frames per engine "
           f"call; exports go to {app.export_dir.resolve()}; Ctrl-C stops)"
           + ("  [" + synthetic.NOTICE + "]" if app.engine.synthetic else ""))

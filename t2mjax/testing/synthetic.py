@@ -5,6 +5,7 @@ without torch, a checkout or the published files. Its stats come from the packag
 packaged example root path with a leg swing, so the normalisation has realistic scales.
 """
 
+import functools
 import pathlib
 
 import jax
@@ -64,6 +65,11 @@ def synthetic_motion():
 
 def synthetic_stats():
     """Mean, Std (active dims), ActiveDims (the 310 dims that vary most), ConstFill (the other 59's mean)."""
+    return {name: array.copy() for name, array in _synthetic_stats().items()}
+
+
+@functools.lru_cache(maxsize=1)  # the root smoother compiles for the path's length once per process
+def _synthetic_stats():
     features = synthetic_motion()
     mean, std = features.mean(0), features.std(0)
     active = np.sort(np.argsort(-std, kind="stable")[:bundle.NUM_ACTIVE])
@@ -79,7 +85,8 @@ def synthetic_parts(size="tiny", seed=0):
     parts = {}
     for index, (name, cfg) in enumerate(CONFIGS[size].items()):
         key = jax.random.fold_in(jax.random.key(seed), index)
-        variables = jax.tree_util.tree_map(np.asarray, components.KINDS[name].init(key, cfg))
+        init = jax.jit(components.KINDS[name].init, static_argnums=1)  # one compilation, not one per primitive
+        variables = jax.tree_util.tree_map(np.asarray, init(key, cfg))
         if name == "vq":  # torch's EMA buffer starts at zero; a trained codebook holds distinct codes
             codebook = CODEBOOK_SCALE * np.asarray(jax.random.normal(jax.random.fold_in(key, 1), (cfg.nb_code, cfg.code_dim)))
             variables = {**variables, "vq_stats": {"codebook": codebook.astype(np.float32)}}
