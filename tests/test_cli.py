@@ -10,19 +10,10 @@ import huggingface_hub
 import pytest
 
 from t2mjax import cli
+from tests.cli_helpers import run_main
 from tests.conftest import REPO
 
 SUBCOMMANDS = ("convert", "setup", "generate", "batch", "render", "train", "demo")
-
-
-def run_main(argv, capsys):
-    """(exit code, stdout, stderr) of cli.main, whether it returns or argparse exits."""
-    try:
-        code = cli.main(argv)
-    except SystemExit as exit_:
-        code = exit_.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
 
 
 def test_module_help_without_torch_or_jax():

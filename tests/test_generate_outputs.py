@@ -9,15 +9,7 @@ import pytest
 
 from t2mjax import cli, constraints, outputs
 from t2mjax.engine import Engine
-
-
-def run(argv, capsys):
-    try:
-        code = cli.main(argv)
-    except SystemExit as exit_:
-        code = exit_.code
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+from tests.cli_helpers import run_main as run
 
 
 def generate_args(bundle, out, *extra):
