@@ -191,7 +191,7 @@ def run_generate(args):
     generate = _library_function("t2mjax.outputs", "generate_to_files", "generate")
     generate(bundle_dir=args.bundle, caption=args.caption, waypoints=args.waypoints, frames=args.frames,
              seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units,
-             force=args.force)
+             force=args.force, cleanup=args.cleanup)
     return 0
 
 
@@ -199,7 +199,7 @@ def run_batch(args):
     generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
     jobs, problems = args.jobs_parsed
     report = generate_batch(bundle_dir=args.bundle, jobs=jobs, out_dir=args.out, batch_size=args.batch_size,
-                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems)
+                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup)
     print(report.summary(), file=sys.stderr)
     if report.interrupted:
         return 130
@@ -282,6 +282,7 @@ def build_parser():
     generate.add_argument("--bvh", type=argtypes.suffix(".bvh"), help="also export a .bvh")
     generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
     generate.add_argument("--force", action="store_true", help="overwrite existing output files")
+    generate.add_argument("--cleanup", action="store_true", help="pin the stance feet after the recompose (leg IK)")
     generate.set_defaults(run=run_generate, command_parser=generate)
 
     batch = commands.add_parser("batch", help="many jobs from a .jsonl file, batched",
@@ -296,6 +297,7 @@ def build_parser():
     batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
     batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
     batch.add_argument("--force", action="store_true", help="regenerate every job, replacing existing outputs")
+    batch.add_argument("--cleanup", action="store_true", help="pin the stance feet after the recompose (leg IK)")
     batch.set_defaults(run=run_batch, command_parser=batch)
 
     render = commands.add_parser("render", help="clip.npz -> mp4/gif",

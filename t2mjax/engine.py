@@ -11,12 +11,13 @@ The Engine validates requests (t2mjax/requests.py), pads them to buckets, shards
 """
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import buckets, continuation, pipeline, requests, vq
+from t2mjax import buckets, cleanup, continuation, motion, pipeline, requests, vq
 from t2mjax import bundle as bundle_io
 from t2mjax.captions import CaptionEncoder, features_of
 from t2mjax.results import Clip
@@ -24,6 +25,13 @@ from t2mjax.sharding import BatchSharding
 from t2mjax.text_table import TableEncoder
 
 COMPONENTS = ("vq", "gpt", "controller")
+
+
+@functools.partial(jax.jit, static_argnames=("fps",))
+def _cleaned(features_BT_, valid_len_B, fps):
+    """t2mjax.cleanup on a pass's output (frames from valid_len on stay held): (features, joints, report)."""
+    features_BT_, report = cleanup.cleanup(features_BT_, valid_len=valid_len_B, fps=fps)
+    return features_BT_, motion.features_to_joints(features_BT_), report
 TEXT_COMPONENTS = ("clip", "text")  # one of them: CLIP's text tower, or a table of training captions
 
 
@@ -153,7 +161,15 @@ class Engine:
                              jnp.int32(round_index))
         return out, rounds
 
-    def generate(self, captions, constraint_lists, T, key, min_batch=1):
+    def _cleanup(self, out, batch, enabled):
+        """(out, per-row cleanup messages) with the stance feet pinned (t2mjax.cleanup) when enabled."""
+        if not enabled:
+            return out, [()] * batch
+        features, joints, report = _cleaned(out.features, out.valid_len, self.fps)
+        messages = cleanup.report_messages(jax.tree_util.tree_map(lambda x: np.asarray(x)[:batch], report))
+        return out.replace(features=features, joints=joints), [tuple(m) for m in messages]
+
+    def generate(self, captions, constraint_lists, T, key, min_batch=1, cleanup=False):
         """A batch of clips (list of Clip): caption b walks through constraint_lists[b] for T (or T[b]) frames.
 
         One jitted first pass for the whole batch (controller -> body GPT -> VQ decode -> recompose), then at most
@@ -162,7 +178,8 @@ class Engine:
         row's clip depends on its own caption, constraints, T and key only (not on its position or its batch
         mates) at a given padded batch size; `min_batch` fixes that size (the batch pads to the bucket of
         max(rows, min_batch)), which is how `t2mjax batch` makes a job's clip independent of its chunk. The same
-        inputs give the same clip on any device count.
+        inputs give the same clip on any device count. cleanup=True pins the stance feet after the recompose
+        (t2mjax.cleanup; docs/CLEANUP.md) and adds its report to each clip's notes.
         """
         captions = requests.check_captions(captions)
         constraint_lists = list(constraint_lists)
@@ -177,9 +194,10 @@ class Engine:
         spec, request = self.spec(rows.frames), self._request(rows)
         out = self._call("first_pass", pipeline.first_pass_jit, spec, request)
         out, rounds = self._follow_up_rounds(spec, request, out, rows.batch)
+        out, cleaned = self._cleanup(out, rows.batch, cleanup)
         host = jax.tree_util.tree_map(np.asarray, out)
         return [self._clip(host, index, names[index], lengths[index], rows.waypoints[index][rows.mask[index]],
-                           rounds[index], self._notes(names[index], constraint_lists[index]))
+                           rounds[index], self._notes(names[index], constraint_lists[index]) + cleaned[index])
                 for index in range(rows.batch)]
 
     def _notes(self, caption, constraints, start=None, frame_offset=0):
@@ -196,7 +214,7 @@ class Engine:
                     waypoints=waypoints, tokens=host.ids[index, :host.lengths[index]],
                     follow_up_rounds=int(rounds), tau=host.tau[index, :length].astype(np.float32), notes=notes)
 
-    def continue_clip(self, clip, frame, caption, constraints, T, key):
+    def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=False):
         """Cap-and-reinfer (online adaptation): keep `clip`'s frames [0, frame), generate [frame, T) anew.
 
         `constraints` use the clip's absolute frame numbering and must lie in [frame + 1, T - 1]; T is the
@@ -220,15 +238,16 @@ class Engine:
         spec, request = self.continue_spec(rows.frames, len(start.context)), self._request(rows)
         out = self._call("continue_pass", pipeline.continue_pass_jit, spec, request, resume)
         out, rounds = self._follow_up_rounds(spec, request, out, 1)
+        out, cleaned = self._cleanup(out, 1, cleanup)
         waypoints = rows.waypoints[0][rows.mask[0]].copy()
         waypoints[:, 0] += frame
-        notes = self._notes(names[0], constraints, start.start, frame)
+        notes = self._notes(names[0], constraints, start.start, frame) + cleaned[0]
         segment = self._clip(jax.tree_util.tree_map(np.asarray, out), 0, names[0], length, waypoints, rounds[0], notes)
         return continuation.join(clip, frame, start, segment, names[0], rounds[0], waypoints, self.frames_per_token)
 
-    def feats369(self, caption_or_feature, constraints, T, key):
+    def feats369(self, caption_or_feature, constraints, T, key, cleanup=False):
         """(features float32 [T, 369], valid_len): the body on the controller's path (model card, feats369)."""
-        result = self.generate([caption_or_feature], [constraints], T, key)[0]
+        result = self.generate([caption_or_feature], [constraints], T, key, cleanup=cleanup)[0]
         return result.features, result.valid_len
 
     def free369(self, caption, key):

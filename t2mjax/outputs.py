@@ -103,11 +103,11 @@ def _check_renderer():
 
 def print_notes(name, clip_result):
     for note in clip_result.notes:
-        print(f"{name}: warning: {note}")
+        print(f"{name}: {note}")
 
 
 def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m",
-                      force=False):
+                      force=False, cleanup=False):
     """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Every output path is checked
     before the bundle is loaded. Returns the Clip."""
     from t2mjax.engine import Engine
@@ -115,7 +115,7 @@ def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=Non
     check_output_paths({"--out": out, "--mp4": mp4, "--gif": gif, "--bvh": bvh}, force)
     engine = Engine.load(bundle_dir)
     waypoints = ConstraintList.empty() if waypoints is None else waypoints
-    result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)])[0]
+    result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)], cleanup=cleanup)[0]
     save_clip(out, result, seed=seed, fps=engine.fps)
     print(f"{out}: {frames} frames, valid {result.valid_len}, {len(result.tokens)} body tokens "
           f"({result.follow_up_rounds} follow-up rounds)")
@@ -153,11 +153,11 @@ def bundle_fingerprint(bundle_dir):
     return file_hash(os.path.join(bundle_dir, "manifest.json"))
 
 
-def job_fingerprint(job, bundle):
-    """What makes a job's clip: its caption, waypoints, frames, seed and the bundle."""
+def job_fingerprint(job, bundle, cleanup=False):
+    """What makes a job's clip: its caption, waypoints, frames, seed, the bundle and the cleanup option."""
     waypoints = [[item.frame, *item.value] for item in job["waypoints"]]
     spec = json.dumps({"caption": job["caption"], "waypoints": waypoints, "frames": job["frames"],
-                       "seed": job["seed"], "bundle": bundle}, sort_keys=True)
+                       "seed": job["seed"], "bundle": bundle, "cleanup": bool(cleanup)}, sort_keys=True)
     return hashlib.sha256(spec.encode()).hexdigest()
 
 
@@ -180,12 +180,12 @@ def _recorded_job(npz_path):
         return None
 
 
-def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False):
+def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup=False):
     """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in out_dir."""
     generate, render, complete, failed = [], [], [], []
     for job in jobs:
         outputs = _job_outputs(out_dir, job, mp4, bvh)
-        fingerprint = job_fingerprint(job, bundle)
+        fingerprint = job_fingerprint(job, bundle, cleanup)
         if force or not outputs["npz"].exists():
             generate.append(job)
         elif _recorded_job(outputs["npz"]) != fingerprint:
@@ -198,11 +198,11 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False):
     return generate, render, complete, failed
 
 
-def _write_job(job, result, out_dir, fps, bundle, mp4, bvh):
+def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup):
     from t2mjax import render
 
     outputs = _job_outputs(out_dir, job, mp4, bvh)
-    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle))
+    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup))
     _render_job(job, outputs, fps, result.features, result.joints, render)
 
 
@@ -219,7 +219,7 @@ def _render_job(job, outputs, fps, features=None, joints=None, render=None):
 
 
 def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
-                            problems=(), progress=True):
+                            problems=(), progress=True, cleanup=False):
     """`t2mjax batch`: jobs (cli.read_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh); returns a BatchReport.
 
     Every job is checked before anything is generated; a job that breaks a rule, or fails at run time, is reported
@@ -237,7 +237,7 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"--out {out_dir}: is a file; give a directory")
     bundle = bundle_fingerprint(bundle_dir)
-    to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force)
+    to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
     report.skipped += [job["name"] for job in complete]
     report.failed += failed
     if not to_generate and not to_render:
@@ -265,19 +265,19 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
             for members in groups.values():
                 for start in range(0, len(members), batch_size):
                     chunk = members[start:start + batch_size]
-                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report)
+                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup)
                     bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
     return report
 
 
-def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report):
+def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup):
     """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
     def generate(jobs):
         return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
                                [j["frames"] for j in jobs], [jax.random.PRNGKey(j["seed"]) for j in jobs],
-                               min_batch=batch_size)
+                               min_batch=batch_size, cleanup=cleanup)
 
     try:
         pairs = list(zip(chunk, generate(chunk)))
@@ -286,14 +286,14 @@ def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report):
             report.failed.append((chunk[0]["name"], str(error)))
             return
         for job in chunk:
-            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report)
+            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup)
         return
     for job, result in pairs:
         try:
-            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh)
+            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup)
         except (ValueError, OSError) as error:
             report.failed.append((job["name"], str(error)))
             continue
         for note in result.notes:
-            print(f"{job['name']}: warning: {note}")
+            print(f"{job['name']}: {note}")
         report.done.append(job["name"])

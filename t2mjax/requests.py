@@ -131,7 +131,8 @@ def speed_notes(constraints, max_speed, fps, start=None, frame_offset=0):
         distance = float(np.hypot(value[0] - previous[1][0], value[1] - previous[1][1]))
         speed = distance * fps / max(frame - previous[0], 1)
         if speed > max_speed:
-            notes.append(f"the waypoint at frame {frame} is {distance:.3g} m from the one before (frame {previous[0]}):"
+            notes.append(f"warning: the waypoint at frame {frame} is {distance:.3g} m from the one before (frame "
+                         f"{previous[0]}):"
                          f" {speed:.3g} m/s, beyond the {max_speed:g} m/s the controller was trained on; the path "
                          f"will likely miss it")
         previous = (frame, value)

@@ -1,0 +1,29 @@
+"""The engine's cleanup option: the stance feet pinned after the recompose, the path untouched, the report noted."""
+
+import jax
+import numpy as np
+
+from t2mjax import constraints, motion
+from t2mjax.engine import Engine
+from tests.cli_helpers import run_main
+
+
+def test_cleanup_keeps_the_path_and_reports(tiny_bundle):
+    engine = Engine.load(tiny_bundle["bundle"])
+    lists = [constraints.parse_waypoints("0,0,0;63,1,1"), constraints.parse_waypoints("0,0,0;40,2,0")]
+    plain = engine.generate(["a person walks", "a person jogs"], lists, [64, 50], jax.random.key(0))
+    cleaned = engine.generate(["a person walks", "a person jogs"], lists, [64, 50], jax.random.key(0), cleanup=True)
+    for before, after in zip(plain, cleaned):
+        np.testing.assert_array_equal(after.tokens, before.tokens)
+        np.testing.assert_allclose(after.features[:, [0, 2]], before.features[:, [0, 2]], atol=1e-6)
+        np.testing.assert_allclose(after.joints, np.asarray(motion.features_to_joints(after.features)), atol=1e-5)
+        assert np.isfinite(after.features).all()
+        assert any(note.startswith("foot cleanup: ") for note in after.notes)
+        assert not any(note.startswith("foot cleanup: ") for note in before.notes)
+
+
+def test_the_command_line_flag(tiny_bundle, tmp_path, capsys):
+    code, out, _ = run_main(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64",
+                             "--out", str(tmp_path / "c.npz"), "--cleanup"], capsys)
+    assert code == 0 and "foot cleanup: " in out
+    assert any(str(note).startswith("foot cleanup: ") for note in np.load(tmp_path / "c.npz")["notes"])
