@@ -327,6 +327,9 @@ def build_parser():
     from t2mjax.data.cli import add_data_commands  # argparse only; jax loads inside its run functions
 
     add_data_commands(commands)
+    from t2mjax.evaluation.cli import add_eval_commands  # argparse only, like add_data_commands
+
+    add_eval_commands(commands)
     return parser
 
 

@@ -13,6 +13,8 @@ Units are SI (metres, m/s) except where the published definition fixes them: ang
 heading error and jitter), body liveliness in mm/frame. Each function says which.
 An empty selection (no constrained frame, no contact, no toe on the floor) gives 0, not NaN, so that a batch
 mean and its gradient stay finite.
+`valid_len` [...] (optional, int) marks clips padded to a common length: only their first valid_len frames
+count, and the speed-based metrics use the valid_len - 1 steps inside them (Kimodo's length rule).
 """
 
 import jax.numpy as jnp
@@ -21,6 +23,7 @@ from t2mjax import angles, motion, skeleton
 from t2mjax.numerics import masked_mean, safe_norm
 
 ACCURACY_RADIUS = 0.10  # m, "Acc <= 10 cm"
+FAIL_RADII = (0.20, 0.50)  # m: OmniControl's and GMD's trajectory / location error thresholds
 TOE_FLOOR_HEIGHT = 0.05  # m
 SKATE_SPEED = 0.2  # m/s
 CONTACT_THRESHOLD = 0.5
@@ -74,6 +77,25 @@ def root_error_summary(clip_errors):
     }
 
 
+def trajectory_error(joints, waypoints, mask, threshold=FAIL_RADII[1]):
+    """OmniControl's trajectory error (strict) [...]: 1 where any constrained frame has the pelvis farther than
+    `threshold` (m) from its target, else 0; averaged over clips it is the share of failed clips."""
+    far = (root_errors(joints, waypoints) > threshold) & mask
+    return jnp.any(far, axis=-1).astype(joints.dtype)
+
+
+def location_error(joints, waypoints, mask, threshold=FAIL_RADII[1]):
+    """OmniControl's location error [...]: the fraction of constrained frames with the pelvis farther than
+    `threshold` (m) from its target."""
+    return masked_mean((root_errors(joints, waypoints) > threshold).astype(joints.dtype), mask, axis=-1)
+
+
+def average_error(joints, waypoints, mask):
+    """OmniControl's average error (m) [...]: the mean target distance over constrained frames. With 2D pelvis
+    targets it is the same mean as root_error_2d (OmniControl measures 3D joints; here only x, z are given)."""
+    return root_error_2d(joints, waypoints, mask)
+
+
 def waypoint_error(path_xz, waypoints, mask):
     """Controller waypoint error (m) [...]: mean distance of the rollout path [..., T, 2] at waypoint frames."""
     return masked_mean(path_errors(path_xz, waypoints), mask, axis=-1)
@@ -87,50 +109,77 @@ def _speeds(joints, joint_indices, fps):
     return safe_norm(motion.joint_velocities(joints, fps)[..., joint_indices, :])
 
 
-def foot_skate(joints, predicted_contacts, fps=30.0):
+def _frames(num_frames, valid_len, steps):
+    """[..., T] bool: True on frames t < valid_len (steps=False) or on the steps t -> t+1 inside them
+    (steps=True: t < valid_len - 1); all True (steps: all but the last) without valid_len."""
+    frame = jnp.arange(num_frames)
+    if valid_len is None:
+        return frame < num_frames - 1 if steps else frame < num_frames
+    return frame < jnp.asarray(valid_len)[..., None] - (1 if steps else 0)
+
+
+def foot_skate(joints, predicted_contacts, fps=30.0, valid_len=None):
     """Kimodo "Skate" (m/s; tables print cm/s) [...]: mean speed of the 4 foot joints over the frames
-    where the model predicts contact (channel > 0.5), each (frame, foot joint) pair counted once."""
+    where the model predicts contact (channel > 0.5), each (frame, foot joint) pair counted once.
+    With valid_len, frames t < valid_len - 1 (their forward step stays in the clip)."""
     in_contact = predicted_contacts > CONTACT_THRESHOLD
+    if valid_len is not None:
+        in_contact = in_contact & _frames(joints.shape[-3], valid_len, steps=True)[..., None]
     return masked_mean(_speeds(joints, skeleton.FOOT_JOINTS, fps), in_contact, axis=(-2, -1))
 
 
-def foot_skate_from_height(joints, fps=30.0, height=TOE_FLOOR_HEIGHT):
-    """Mean toe speed (m/s) [...] over the frames where that toe is below `height` (m)."""
+def foot_skate_from_height(joints, fps=30.0, height=TOE_FLOOR_HEIGHT, valid_len=None):
+    """Mean toe speed (m/s) [...] over the frames where that toe is below `height` (m)
+    (with valid_len, frames t < valid_len - 1)."""
     on_floor = joints[..., skeleton.TOE_JOINTS, 1] < height
+    if valid_len is not None:
+        on_floor = on_floor & _frames(joints.shape[-3], valid_len, steps=True)[..., None]
     return masked_mean(_speeds(joints, skeleton.TOE_JOINTS, fps), on_floor, axis=(-2, -1))
 
 
-def skate_ratio(joints, fps=30.0, height=TOE_FLOOR_HEIGHT, speed=SKATE_SPEED):
+def skate_ratio(joints, fps=30.0, height=TOE_FLOOR_HEIGHT, speed=SKATE_SPEED, valid_len=None):
     """Fraction [...] of toe-on-floor steps (toe below `height` at t and t+1) whose toe speed
-    fps x |p[t+1] - p[t]| exceeds `speed` (m/s). Over the T-1 steps, both toes."""
+    fps x |p[t+1] - p[t]| exceeds `speed` (m/s). Over the T-1 steps (valid_len - 1 with valid_len), both toes."""
     toes = joints[..., skeleton.TOE_JOINTS, :]
     on_floor = (toes[..., :-1, :, 1] < height) & (toes[..., 1:, :, 1] < height)
+    if valid_len is not None:
+        on_floor = on_floor & _frames(joints.shape[-3], valid_len, steps=True)[..., :-1, None]
     step_speed = safe_norm(toes[..., 1:, :, :] - toes[..., :-1, :, :]) * fps
     return masked_mean((step_speed > speed).astype(joints.dtype), on_floor, axis=(-2, -1))
 
 
-def contact_consistency(joints, predicted_contacts, fps=30.0):
+def contact_consistency(joints, predicted_contacts, fps=30.0, valid_len=None):
     """1 - XOR rate [...] between predicted contacts (> 0.5) and the label rule (motion.contact_labels)
-    applied to the joints, over 4 channels and the first T-1 frames (the last frame's velocity is a copy)."""
+    applied to the joints, over 4 channels and the first T-1 frames (the last frame's velocity is a copy);
+    with valid_len, the first valid_len - 1 frames."""
     labels = motion.contact_labels(joints, fps) > CONTACT_THRESHOLD
     predicted = predicted_contacts > CONTACT_THRESHOLD
-    disagree = jnp.logical_xor(labels, predicted)[..., :-1, :]
-    return 1.0 - jnp.mean(disagree.astype(joints.dtype), axis=(-2, -1))
+    disagree = jnp.logical_xor(labels, predicted).astype(joints.dtype)
+    counted = _frames(joints.shape[-3], valid_len, steps=True)[..., None]
+    return 1.0 - masked_mean(disagree, counted, axis=(-2, -1))
 
 
 # ---------------------------------------------------------------- heading
 
 
-def heading_error(predicted_heading, target_heading):
-    """Mean |wrapped angle difference| (degrees) [...] over all frames; headings [..., T] in radians."""
-    return jnp.degrees(jnp.mean(jnp.abs(angles.wrap_angle(predicted_heading - target_heading)), axis=-1))
+def heading_error(predicted_heading, target_heading, valid_len=None):
+    """Mean |wrapped angle difference| (degrees) [...] over all frames (the first valid_len with valid_len);
+    headings [..., T] in radians."""
+    difference = jnp.abs(angles.wrap_angle(predicted_heading - target_heading))
+    if valid_len is None:
+        return jnp.degrees(jnp.mean(difference, axis=-1))
+    return jnp.degrees(masked_mean(difference, _frames(difference.shape[-1], valid_len, steps=False), axis=-1))
 
 
-def jitter(heading):
-    """Mean |frame-to-frame heading change| (degrees per frame) [...]; heading [..., T] radians, T >= 2."""
+def jitter(heading, valid_len=None):
+    """Mean |frame-to-frame heading change| (degrees per frame) [...]; heading [..., T] radians, T >= 2
+    (with valid_len, the valid_len - 1 steps inside the clip)."""
     if heading.shape[-1] < 2:
         raise ValueError(f"heading: jitter needs at least 2 frames, got shape {heading.shape}")
-    return jnp.degrees(jnp.mean(jnp.abs(angles.wrap_angle(jnp.diff(heading, axis=-1))), axis=-1))
+    change = jnp.abs(angles.wrap_angle(jnp.diff(heading, axis=-1)))
+    if valid_len is None:
+        return jnp.degrees(jnp.mean(change, axis=-1))
+    return jnp.degrees(masked_mean(change, _frames(heading.shape[-1], valid_len, steps=True)[..., :-1], axis=-1))
 
 
 # ---------------------------------------------------------------- body

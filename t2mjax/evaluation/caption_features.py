@@ -1,0 +1,73 @@
+"""Captions -> a controller's caption features, the way that controller was trained (docs/EVALUATION.md).
+
+Axis letters: B captions, C feature width.
+
+A controller component's meta["caption_features"] names its features:
+- {"kind": "class"} (the default when the key is absent): no CLIP weights were used; each caption maps to a
+  caption class by keywords ("backward" -> walk backward, "jog" or "run" -> jog, else walk) and each class has a
+  fixed random vector (standard normal, CLASS_DIM wide, seeded by the crc32 of the class name). These are the
+  controller trainer's features (train/data.py).
+- {"kind": "clip"}: the CLIP text tower's features (t2mjax.captions.CaptionEncoder over a bundle's clip
+  component), not normalised, as the engine feeds its controller.
+"""
+
+import zlib
+
+import numpy as np
+
+CLASS_DIM = 512
+CAPTION_CLASSES = ("walk", "jog", "walk backward")
+KINDS = ("class", "clip")
+
+
+def caption_class(text):
+    """The caption class of a caption text (the keyword rule above)."""
+    lowered = text.lower()
+    if "backward" in lowered:
+        return "walk backward"
+    if "jog" in lowered or "run" in lowered:
+        return "jog"
+    return "walk"
+
+
+def class_feature(name, dim=CLASS_DIM):
+    """The fixed random feature [dim] float32 of a caption class."""
+    if name not in CAPTION_CLASSES:
+        raise ValueError(f"caption class: {name!r} is not one of {list(CAPTION_CLASSES)}")
+    return np.random.default_rng(zlib.crc32(name.encode("utf-8"))).standard_normal(dim).astype(np.float32)
+
+
+def feature_kind(meta, where="controller"):
+    """"class" or "clip" from a component's meta (ValueError on anything else)."""
+    spec = meta.get("caption_features", {"kind": "class"}) if isinstance(meta, dict) else None
+    if not isinstance(spec, dict) or spec.get("kind") not in KINDS:
+        raise ValueError(f"{where}: meta['caption_features'] must be {{'kind': 'class'}} or {{'kind': 'clip'}}, "
+                         f"got {spec!r}")
+    return spec["kind"]
+
+
+def controller_caption_features(captions, meta, caption_dim, text_encoder=None, where="controller"):
+    """Caption features float32 [B, caption_dim] for a controller whose component meta is `meta`.
+
+    text_encoder: a t2mjax.captions.CaptionEncoder (e.g. over a bundle's clip component), needed for kind "clip".
+    ValueError when the features cannot be made or their width is not the controller's caption_dim.
+    """
+    captions = list(captions)
+    for index, caption in enumerate(captions):
+        if not isinstance(caption, str) or not caption.strip():
+            raise ValueError(f"captions[{index}]: must be a non-empty string, got {caption!r}")
+    kind = feature_kind(meta, where)
+    if kind == "class":
+        if caption_dim != CLASS_DIM:
+            raise ValueError(f"{where}: caption_dim is {caption_dim}, but class caption features (meta "
+                             f"caption_features kind 'class') are {CLASS_DIM} wide; the controller does not match")
+        table = {name: class_feature(name) for name in CAPTION_CLASSES}
+        return np.stack([table[caption_class(caption)] for caption in captions]) if captions else \
+            np.zeros((0, CLASS_DIM), np.float32)
+    if text_encoder is None:
+        raise ValueError(f"{where}: its caption features are CLIP's (meta caption_features kind 'clip'); give a "
+                         f"bundle whose clip component encodes the captions (--bundle)")
+    if text_encoder.width != caption_dim:
+        raise ValueError(f"{where}: caption_dim is {caption_dim}, but the CLIP text tower gives {text_encoder.width}-"
+                         f"wide features; the bundle does not match the controller")
+    return np.asarray(text_encoder.encode(captions), np.float32)

@@ -1,0 +1,79 @@
+"""No recompilation across the cases of a bucket: after one evaluation, a second one with other clips, captions,
+modes, seeds, window starts and waypoint counts, in the same bucket, compiles nothing (XLA backend
+compilations counted through jax.monitoring, as in tests/test_compile_count.py)."""
+
+import jax
+import numpy as np
+import pytest
+
+from t2mjax.evaluation import batches
+from t2mjax.evaluation import cases as cases_io
+from t2mjax.evaluation import runner
+from tests.eval_helpers import clip_dataset, tiny_controller_dir
+
+FRAMES = 64
+SYSTEMS = ["gt", "recompose-gt", "controller", "naive"]
+BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
+
+
+class CompileEvents:
+    """Counts XLA backend compilations while active (a jax.monitoring duration listener)."""
+
+    def __init__(self):
+        self.count, self.active = 0, False
+
+    def __call__(self, event, duration_secs, **kwargs):
+        if self.active and event == BACKEND_COMPILE_EVENT:
+            self.count += 1
+
+
+@pytest.fixture(scope="module")
+def setup(examples_dir, tmp_path_factory):
+    root = tmp_path_factory.mktemp("eval_compile")
+    dataset = clip_dataset(examples_dir, ["01_single_text_prompt", "03_full_body_keyframes", "07_mixed_constraints"],
+                           root / "ds")
+    controller = runner.load_controller(tiny_controller_dir(root / "controller", max_frames=FRAMES))
+    return dataset, controller
+
+
+@pytest.fixture()
+def events():
+    listener = CompileEvents()
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    yield listener
+    jax.monitoring.unregister_event_duration_listener(listener)
+
+
+def _cases(dataset, clips, modes, seed):
+    return [case for case in cases_io.build_cases(dataset, modes=modes, seeds=[seed], max_frames=FRAMES)
+            if case.clip in clips]
+
+
+def test_a_second_set_of_cases_in_the_same_bucket_compiles_nothing(setup, events):
+    dataset, controller = setup
+    first = _cases(dataset, ["01_single_text_prompt", "03_full_body_keyframes"],
+                   ["single_keyframe", "sparse_trajectory"], 0)
+    second = _cases(dataset, ["03_full_body_keyframes", "07_mixed_constraints"], ["multi_keyframe", "full_trajectory"],
+                    3)
+    assert len(first) == len(second) == 4
+    assert {case.caption for case in first} != {case.caption for case in second}
+    assert sorted(case.constrained_frames for case in first) != sorted(case.constrained_frames for case in second)
+    shapes = [[(chunk.frames, chunk.rows) for chunk in batches.plan_chunks(cases, FRAMES, 4)]
+              for cases in (first, second)]
+    assert shapes[0] == shapes[1] == [(FRAMES, 4)]
+
+    warm = runner.evaluate(first, dataset, SYSTEMS, controller=controller, cleanup=True, batch_size=4,
+                           bucket_limit=FRAMES, progress=False)
+    # The listener is live: a function never seen before compiles once and is counted.
+    events.active = True
+    jax.jit(lambda x: x * 5 - 2)(np.arange(11)).block_until_ready()
+    events.active = False
+    assert events.count >= 1
+
+    events.count, events.active = 0, True
+    result = runner.evaluate(second, dataset, SYSTEMS, controller=controller, cleanup=True, batch_size=4,
+                             bucket_limit=FRAMES, progress=False)
+    events.active = False
+    assert events.count == 0, f"{events.count} compilations for a second set of cases in the same bucket"
+    assert len(result.records) == len(warm.records) == len(SYSTEMS) * 2 * 4
+    assert {record["id"] for record in result.records} == {case.id for case in second}
