@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import metrics, motion, warp
+from t2mjax import caption_features, metrics, motion, warp
 from t2mjax.data import store
-from t2mjax.evaluation import batches, caption_features, runner, systems
+from t2mjax.evaluation import batches, runner, systems
 from t2mjax.evaluation import cases as cases_io
 
 FPS = 30.0

@@ -113,7 +113,8 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
     for name in bundle.STATS:
         sources[f"stats.{name}"] = {"file": files[f"stats.{name}"], "md5": md5sum(full[f"stats.{name}"])}
     parts = {"clip": (clip_variables, clip_cfg, {"layout": clip_layout}), "vq": (vq_variables, vq_cfg, {}),
-             "gpt": (gpt_variables, gpt_cfg, {"conversion": report}), "controller": (controller_variables, controller_cfg, {})}
+             "gpt": (gpt_variables, gpt_cfg, {"conversion": report}), "controller": (controller_variables, controller_cfg,
+                            {"caption_features": convert_controller.CAPTION_FEATURES})}
     layout = {"root_mode": mode.value, "face_sign": FACE_SIGN, "fps": FPS}
     loaded = bundle.save_bundle(out, parts, stats, layout, sources, force=force)
     log(f"wrote {loaded.path}")

@@ -23,6 +23,9 @@ from t2mjax import checkpoint, components
 from t2mjax import controller as ctrl
 
 PUBLISHED_NAME = "ctrl_head_v18/ctrl_best.pth"
+# The published controller reads the CLIP caption feature (model card: "the CLIP caption feature"); so does the
+# layout this converter reads.
+CAPTION_FEATURES = {"kind": "clip"}
 MEMORY_LAYERS = ("embed", "query", "key", "value", "out")
 
 
@@ -86,7 +89,7 @@ def convert(in_path, out_dir, force=False, wrapper_key=None, trusted=False, **fi
     # Shapes that disagree with each other (e.g. a GRU input width that is not the sum of the projections).
     checkpoint.check_tree_matches(variables, ctrl.abstract(cfg), in_path)
     meta = {"source": {"file": os.path.basename(in_path), "md5": md5sum(in_path)},
-            "num_parameters": ctrl.num_parameters(variables)}
+            "num_parameters": ctrl.num_parameters(variables), "caption_features": CAPTION_FEATURES}
     components.save(out_dir, "controller", variables, cfg, meta, force=force)
     return cfg, variables
 

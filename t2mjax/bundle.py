@@ -117,15 +117,28 @@ def validate_sources(sources):
     return {label: dict(entry) for label, entry in sources.items()}
 
 
-def check_consistent(configs, stats, fps=None):
-    """The rules components must satisfy together (feature widths, code counts, the CLIP tokenizer)."""
-    from t2mjax import tokenizer  # the tokenizer's vocabulary is the CLIP tower's input
+def check_consistent(configs, stats, fps=None, metas=None):
+    """The rules components must satisfy together (feature widths, code counts, the CLIP tokenizer). With the
+    components' metas, the controller's caption width is checked against the features it was trained on."""
+    from t2mjax import caption_features, tokenizer  # the tokenizer's vocabulary is the CLIP tower's input
 
     rules = []
+    controller_kind = None
+    if metas is not None and "controller" in configs:
+        controller_kind = caption_features.feature_kind(metas.get("controller", {}), "components.controller")
+        rules.append((controller_kind != "clip" or "clip" in configs or "text" not in configs,
+                      "the controller was trained on CLIP caption features (meta caption_features kind 'clip'), but "
+                      "the bundle has no clip component"))
+        if controller_kind == "class":
+            got = configs["controller"].caption_dim
+            rules.append((got == caption_features.CLASS_DIM, f"controller.caption_dim {got} must be "
+                                                             f"{caption_features.CLASS_DIM}: its caption features are "
+                                                             f"the caption classes'"))
+    width_names = [("gpt", "clip_dim")] + ([] if controller_kind == "class" else [("controller", "caption_dim")])
     if "clip" in configs and "text" in configs:
         rules.append((False, "a bundle holds one text encoder: clip or text, not both"))
     if "text" in configs:
-        for name, width in (("gpt", "clip_dim"), ("controller", "caption_dim")):
+        for name, width in width_names:
             if name in configs:
                 got = getattr(configs[name], width)
                 rules.append((got == configs["text"].width, f"{name}.{width} {got} must equal text.width "
@@ -136,7 +149,7 @@ def check_consistent(configs, stats, fps=None):
                    and configs["clip"].vocab_size == tokenizer.VOCAB_SIZE,
                    f"clip context_length/vocab_size must be {tokenizer.CONTEXT_LENGTH}/{tokenizer.VOCAB_SIZE} (the "
                    f"CLIP tokenizer), got {configs['clip'].context_length}/{configs['clip'].vocab_size}")]
-        for name, width in (("gpt", "clip_dim"), ("controller", "caption_dim")):
+        for name, width in width_names:
             if name in configs:
                 got = getattr(configs[name], width)
                 rules.append((got == feature, f"{name}.{width} {got} must equal clip.embed_dim {feature}"))
@@ -173,7 +186,8 @@ def save_bundle(directory, parts, stats, layout, sources, force=False):
     if unknown:
         raise ValueError(f"components: unknown names {unknown}; expected some of {list(COMPONENTS)}")
     stats, layout, sources = validate_stats(stats), validate_layout(layout), validate_sources(sources)
-    check_consistent({name: part[1] for name, part in parts.items()}, stats, layout["fps"])
+    check_consistent({name: part[1] for name, part in parts.items()}, stats, layout["fps"],
+                     {name: part[2] or {} for name, part in parts.items()})
     with checkpoint.staged_directory(directory, force) as staging:
         entries = {}
         for name, (variables, cfg, meta) in parts.items():
@@ -277,5 +291,6 @@ def load_bundle(directory, verify=True):
         if verify and os.path.isfile(description):
             _check_digest(description, entry["sha256"], f"components.{name}")
         loaded[name] = components.load(component_dir, kind=name, verify=verify)
-    check_consistent({name: component.config for name, component in loaded.items()}, stats, layout["fps"])
+    check_consistent({name: component.config for name, component in loaded.items()}, stats, layout["fps"],
+                     {name: component.meta for name, component in loaded.items()})
     return Bundle(path=directory, components=loaded, stats=stats, layout=layout, sources=sources, manifest=manifest)

@@ -17,8 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import buckets, cleanup, continuation, motion, pipeline, requests, vq
+from t2mjax import buckets, caption_features, cleanup, continuation, motion, pipeline, requests, vq
 from t2mjax import bundle as bundle_io
+from t2mjax import streaming
 from t2mjax.captions import CaptionEncoder, features_of
 from t2mjax.results import Clip
 from t2mjax.sharding import BatchSharding
@@ -62,6 +63,11 @@ class Engine:
             self.captions = CaptionEncoder(self.sharding.replicate(loaded.variables("clip")), self.configs["clip"])
         else:
             self.captions = TableEncoder(loaded.variables("text"), self.configs["text"])
+        self.controller_meta = loaded.components["controller"].meta
+        self.controller_kind = caption_features.feature_kind(self.controller_meta, f"bundle {loaded.path}: controller")
+        # The controller reads the body GPT's features unless it was trained on others (caption classes).
+        self._own_controller_features = not (self.controller_kind == "clip" or
+                                             (self.controller_kind == "seeded" and self.text_kind == "text"))
         self._signatures = set()
 
     @classmethod
@@ -145,8 +151,21 @@ class Engine:
 
     # ------------------------------------------------------------------ generation
 
-    def _request(self, rows):
-        return pipeline.Request(*self.sharding.shard((rows.caption, rows.waypoints, rows.mask, rows.T, rows.keys)))
+    def _request(self, rows, items):
+        controller = None
+        if self._own_controller_features:
+            texts = [item for item in items if isinstance(item, str)]
+            made = iter(caption_features.controller_caption_features(
+                texts, self.controller_meta, self.configs["controller"].caption_dim, self.captions))
+            controller = np.zeros((len(rows.T), self.configs["controller"].caption_dim), np.float32)
+            for index, item in enumerate(items):  # a feature given as an array goes to both models
+                row = next(made) if isinstance(item, str) else np.asarray(item, np.float32).reshape(-1)
+                if row.shape != controller.shape[1:]:
+                    raise ValueError(f"captions[{index}]: the controller reads {controller.shape[1]}-wide caption "
+                                     f"features, got {row.shape[0]}")
+                controller[index] = row
+        leaves = (rows.caption, rows.waypoints, rows.mask, rows.T, rows.keys, controller)
+        return pipeline.Request(*self.sharding.shard(leaves))
 
     def _follow_up_rounds(self, spec, request, out, batch):
         """Cap-and-reinfer rounds for the real rows whose body ran out: (out, rounds [padded])."""
@@ -191,7 +210,7 @@ class Engine:
         features, names = features_of(self.captions, captions)
         rows = requests.pad_batch(features, constraint_lists, lengths, key, self.sharding.count, self.max_frames,
                                   self.max_waypoints, min_batch=min_batch)
-        spec, request = self.spec(rows.frames), self._request(rows)
+        spec, request = self.spec(rows.frames), self._request(rows, captions)
         out = self._call("first_pass", pipeline.first_pass_jit, spec, request)
         out, rounds = self._follow_up_rounds(spec, request, out, rows.batch)
         out, cleaned = self._cleanup(out, rows.batch, cleanup)
@@ -235,7 +254,7 @@ class Engine:
         resume = pipeline.Continuation(*self.sharding.shard((
             np.tile(start.context[None], (padded, 1)), np.full((padded,), start.start_tau, np.float32),
             np.tile(start.start[None].astype(np.float32), (padded, 1)), np.full((padded,), start.heading, np.float32))))
-        spec, request = self.continue_spec(rows.frames, len(start.context)), self._request(rows)
+        spec, request = self.continue_spec(rows.frames, len(start.context)), self._request(rows, [caption])
         out = self._call("continue_pass", pipeline.continue_pass_jit, spec, request, resume)
         out, rounds = self._follow_up_rounds(spec, request, out, 1)
         out, cleaned = self._cleanup(out, 1, cleanup)
@@ -244,6 +263,12 @@ class Engine:
         notes = self._notes(names[0], constraints, start.start, frame) + cleaned[0]
         segment = self._clip(jax.tree_util.tree_map(np.asarray, out), 0, names[0], length, waypoints, rounds[0], notes)
         return continuation.join(clip, frame, start, segment, names[0], rounds[0], waypoints, self.frames_per_token)
+
+    def stream(self, caption, constraints, T, key, chunk=streaming.DEFAULT_CHUNK):
+        """generate's clip for one row as it is sampled: a generator of a StreamPath (the controller's path),
+        then StreamChunks of `chunk` frames, each once the body tokens its frames depend on exist; the last
+        chunk carries the Clip (t2mjax/streaming.py, docs/STREAMING.md). Frames equal generate's for the key."""
+        return streaming.stream(self, caption, constraints, T, key, chunk)
 
     def feats369(self, caption_or_feature, constraints, T, key, cleanup=False):
         """(features float32 [T, 369], valid_len): the body on the controller's path (model card, feats369)."""

@@ -71,6 +71,12 @@ class Request:
     mask: jax.Array  # [B, K] bool: real rows
     T: jax.Array  # [B] int32: each row's clip length (<= the frame bucket)
     keys: jax.Array  # [B, 2] uint32: each row's PRNG key (its draws depend on it alone)
+    # [B, C'] the controller's caption features when it was trained on other features than the body GPT's (a
+    # controller of caption classes in a CLIP bundle); None: the same as `caption`.
+    controller_caption: Optional[jax.Array] = None
+
+    def controller_features(self):
+        return self.caption if self.controller_caption is None else self.controller_caption
 
     def round_keys(self, round_index):
         """The rows' keys for sampling round r: fold_in(key_b, r)."""
@@ -154,7 +160,7 @@ def controller_paths(spec, weights, request, start_B2=None, start_heading_B=None
         return out.P[0], out.head[0], out.delta[0]
 
     starts = () if start_B2 is None else (start_B2, start_heading_B)
-    return jax.vmap(one)(request.caption, request.waypoints, request.mask, request.T, *starts)
+    return jax.vmap(one)(request.controller_features(), request.waypoints, request.mask, request.T, *starts)
 
 
 def _arc_length_at(s_BF, frame_B):

@@ -3,11 +3,10 @@
 import jax
 import numpy as np
 
-from t2mjax import bundle, components
+from t2mjax import bundle, caption_features, components
 from t2mjax import controller as ctrl
-from t2mjax.data import build, store
 from t2mjax.angles import FACE_SIGN
-from t2mjax.evaluation import caption_features
+from t2mjax.data import build, store
 from t2mjax.testing import synthetic
 from t2mjax.testing.configs import tiny_controller
 
@@ -28,17 +27,7 @@ def tiny_controller_dir(out, max_frames=300, caption_dim=caption_features.CLASS_
 
 
 def tiny_bundle_dir(out, stats, seed=0):
-    """t2mjax.testing.synthetic's tiny bundle, each component's init jitted (one compile instead of one per
-    eager op: several times faster on 2 cores), with the given bones_stats; returns the path."""
-    parts = {}
-    for index, (name, cfg) in enumerate(synthetic.CONFIGS["tiny"].items()):
-        key = jax.random.fold_in(jax.random.key(seed), index)
-        variables = jax.tree_util.tree_map(np.asarray, jax.jit(components.KINDS[name].init, static_argnums=1)(key, cfg))
-        if name == "vq":  # as synthetic_parts: distinct codes, as a trained codebook has
-            codebook = synthetic.CODEBOOK_SCALE * np.asarray(
-                jax.random.normal(jax.random.fold_in(key, 1), (cfg.nb_code, cfg.code_dim)))
-            variables = {**variables, "vq_stats": {"codebook": codebook.astype(np.float32)}}
-        parts[name] = (variables, cfg, {"source": f"tests.eval_helpers (tiny, seed {seed}): random"})
+    """t2mjax.testing.synthetic's tiny bundle with the given bones_stats; returns the path."""
     layout = {"root_mode": "absolute", "face_sign": FACE_SIGN, "fps": 30.0}
-    bundle.save_bundle(out, parts, stats, layout, {})
+    bundle.save_bundle(out, synthetic.synthetic_parts("tiny", seed), stats, layout, {})
     return out

@@ -4,7 +4,8 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import bundle, constraints, text_table
+from t2mjax import bundle, caption_features, constraints, text_table
+from t2mjax import controller as ctrl
 from t2mjax.captions import seeded_feature
 from t2mjax.engine import Engine
 from t2mjax.testing.synthetic import synthetic_parts, synthetic_stats
@@ -47,9 +48,18 @@ def test_config_rules():
     assert cfg.captions == ("a", "b") and hash(cfg)
 
 
+def with_controller_features(parts, kind, **changes):
+    variables, cfg, meta = parts["controller"]
+    if changes:
+        cfg = cfg.__class__(**{**cfg.to_dict(), **changes})
+        variables = jax.jit(ctrl.init, static_argnums=1)(jax.random.key(3), cfg)
+    parts["controller"] = (variables, cfg, {**meta, "caption_features": {"kind": kind}})
+    return parts
+
+
 @pytest.fixture(scope="module")
 def table_bundle(tmp_path_factory):
-    parts = synthetic_parts("tiny")
+    parts = with_controller_features(synthetic_parts("tiny"), "seeded")
     parts.pop("clip")
     cfg = text_table.TextTableConfig(captions=CAPTIONS, width=parts["gpt"][1].clip_dim)
     parts["text"] = (text_table.init(None, cfg), cfg, {"method": "nearest training caption"})
@@ -69,7 +79,7 @@ def test_an_engine_without_clip_says_which_caption_it_used(table_bundle):
 
 
 def test_a_bundle_holds_one_text_encoder(tmp_path):
-    parts = synthetic_parts("tiny")
+    parts = with_controller_features(synthetic_parts("tiny"), "seeded")
     cfg = text_table.TextTableConfig(captions=CAPTIONS, width=parts["gpt"][1].clip_dim)
     parts["text"] = (text_table.init(None, cfg), cfg, {})
     with pytest.raises(ValueError, match="one text encoder: clip or text, not both"):
@@ -80,4 +90,32 @@ def test_a_bundle_holds_one_text_encoder(tmp_path):
     parts["text"] = (text_table.init(None, wrong), wrong, {})
     with pytest.raises(ValueError, match="gpt.clip_dim 32 must equal text.width 7"):
         bundle.save_bundle(tmp_path / "c", parts, synthetic_stats(), {"root_mode": "absolute", "face_sign": -1.0,
+                                                                      "fps": 30.0}, {})
+
+
+def test_a_controller_of_caption_classes_in_a_clip_bundle(tmp_path):
+    parts = with_controller_features(synthetic_parts("tiny"), "class", caption_dim=caption_features.CLASS_DIM)
+    bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), {"root_mode": "absolute", "face_sign": -1.0,
+                                                                  "fps": 30.0}, {})
+    engine = Engine.load(tmp_path / "b")
+    assert engine.controller_kind == "class"
+    rows = [constraints.parse_waypoints("0,0,0;63,2,2")] * 2
+    jog, walk = engine.generate(["a person jogs", "a person walks"], rows, 64, jax.random.key(0))
+    controller = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))
+    feature = caption_features.class_feature("jog")[None]
+    arrays = rows[0].to_arrays(64, 16)
+    expected = controller(engine.bundle.variables("controller"), engine.configs["controller"], feature,
+                          arrays[0][None], arrays[1][None], 64, num_steps=64).P[0]
+    np.testing.assert_allclose(jog.path, expected, atol=1e-5)
+    assert np.abs(jog.path - walk.path).max() > 1e-4  # the classes steer differently
+    with pytest.raises(ValueError, match="controller.caption_dim 32 must be 512: its caption features are the "
+                                         "caption classes'"):
+        bundle.save_bundle(tmp_path / "c", with_controller_features(synthetic_parts("tiny"), "class"),
+                           synthetic_stats(), {"root_mode": "absolute", "face_sign": -1.0, "fps": 30.0}, {})
+    parts = with_controller_features(synthetic_parts("tiny"), "clip")
+    parts.pop("clip")
+    cfg = text_table.TextTableConfig(captions=CAPTIONS, width=parts["gpt"][1].clip_dim)
+    parts["text"] = (text_table.init(None, cfg), cfg, {})
+    with pytest.raises(ValueError, match="trained on CLIP caption features .* but the bundle has no clip component"):
+        bundle.save_bundle(tmp_path / "d", parts, synthetic_stats(), {"root_mode": "absolute", "face_sign": -1.0,
                                                                       "fps": 30.0}, {})

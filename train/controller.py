@@ -214,7 +214,8 @@ def _write_config(out_dir, ccfg, tcfg):
 
 def export(out_dir, ccfg, params):
     """OUT/controller: the trained controller as a component directory (what bundles are assembled from)."""
-    meta = {"source": "train.controller", "num_parameters": ctrl.num_parameters(params)}
+    meta = {"source": "train.controller", "num_parameters": ctrl.num_parameters(params),
+            "caption_features": {"kind": "class"}}
     return components.save(os.path.join(out_dir, "controller"), "controller", params, ccfg, meta, force=True)
 
 

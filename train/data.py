@@ -21,34 +21,18 @@ behaviour (speed range, backward facing) from it. Real CLIP features replace it 
 
 import json
 import pathlib
-import zlib
 
 import numpy as np
 
 from t2mjax import motion
+from t2mjax.caption_features import caption_class, class_feature
 from train import paths as procedural
 
 CAPTION_DIM = 512
 
 
-def class_feature(name, dim=CAPTION_DIM):
-    """The fixed random caption feature [dim] of a caption class (seeded by the name's crc32)."""
-    rng = np.random.default_rng(zlib.crc32(name.encode("utf-8")))
-    return rng.standard_normal(dim).astype(np.float32)
-
-
 def class_features(names=procedural.CAPTION_CLASSES, dim=CAPTION_DIM):
     return np.stack([class_feature(name, dim) for name in names])
-
-
-def caption_class(text):
-    """Keyword rule from a caption to one of train.paths.CAPTION_CLASSES."""
-    lowered = text.lower()
-    if "backward" in lowered:
-        return "walk backward"
-    if "jog" in lowered or "run" in lowered:
-        return "jog"
-    return "walk"
 
 
 def path_and_facing(features):

@@ -19,7 +19,8 @@ random heading, half the time from rest. Travel only turns while moving (the cha
 
 import numpy as np
 
-CAPTION_CLASSES = ("walk", "jog", "walk backward")
+from t2mjax.caption_features import CAPTION_CLASSES
+
 CLASS_PROBABILITIES = (0.45, 0.3, 0.25)
 SPEED_RANGES = {"walk": (0.9, 1.7), "jog": (2.2, 3.2), "walk backward": (0.5, 1.0)}  # m/s
 SEGMENT_FRAMES = (20, 60)

@@ -17,9 +17,9 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
+from t2mjax import caption_features, components
 from t2mjax import cleanup as cleanup_io
-from t2mjax import components
-from t2mjax.evaluation import batches, caption_features, cases as cases_io, scoring, systems
+from t2mjax.evaluation import batches, cases as cases_io, scoring, systems
 
 CLEANUP_SUFFIX = "+cleanup"
 DEFAULT_BATCH_SIZE = 128

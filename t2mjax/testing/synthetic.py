@@ -90,7 +90,10 @@ def synthetic_parts(size="tiny", seed=0):
         if name == "vq":  # torch's EMA buffer starts at zero; a trained codebook holds distinct codes
             codebook = CODEBOOK_SCALE * np.asarray(jax.random.normal(jax.random.fold_in(key, 1), (cfg.nb_code, cfg.code_dim)))
             variables = {**variables, "vq_stats": {"codebook": codebook.astype(np.float32)}}
-        parts[name] = (variables, cfg, {"source": f"t2mjax.testing.synthetic ({size}, seed {seed}): random"})
+        meta = {"source": f"t2mjax.testing.synthetic ({size}, seed {seed}): random"}
+        if name == "controller":
+            meta["caption_features"] = {"kind": "clip"}  # it reads the bundle's CLIP features, as converted ones do
+        parts[name] = (variables, cfg, meta)
     assert CONFIGS[size]["clip"].vocab_size == tokenizer.VOCAB_SIZE
     return parts
 

@@ -1,23 +1,27 @@
-"""Captions -> a controller's caption features, the way that controller was trained (docs/EVALUATION.md).
+"""Captions -> a controller's caption features, the way that controller was trained.
 
 Axis letters: B captions, C feature width.
 
-A controller component's meta["caption_features"] names its features:
-- {"kind": "class"} (the default when the key is absent): no CLIP weights were used; each caption maps to a
-  caption class by keywords ("backward" -> walk backward, "jog" or "run" -> jog, else walk) and each class has a
-  fixed random vector (standard normal, CLASS_DIM wide, seeded by the crc32 of the class name). These are the
-  controller trainer's features (train/data.py).
+A controller component's meta["caption_features"] names its features (the trainer records it, the engine and
+`t2mjax eval` read it):
+- {"kind": "class"} (the default when the key is absent): each caption maps to a caption class by keywords
+  ("backward" -> walk backward, "jog" or "run" -> jog, else walk) and each class has a fixed random vector
+  (standard normal, CLASS_DIM wide, seeded by the crc32 of the class name): for training without CLIP weights.
 - {"kind": "clip"}: the CLIP text tower's features (t2mjax.captions.CaptionEncoder over a bundle's clip
-  component), not normalised, as the engine feeds its controller.
+  component), not normalised.
+- {"kind": "seeded"}: t2mjax.captions.seeded_feature of the caption (one fixed vector per training caption); in a
+  bundle with a text table (t2mjax.text_table) free text takes the feature of its nearest training caption.
 """
 
 import zlib
 
 import numpy as np
 
+from t2mjax.captions import seeded_feature
+
 CLASS_DIM = 512
 CAPTION_CLASSES = ("walk", "jog", "walk backward")
-KINDS = ("class", "clip")
+KINDS = ("class", "clip", "seeded")
 
 
 def caption_class(text):
@@ -38,10 +42,10 @@ def class_feature(name, dim=CLASS_DIM):
 
 
 def feature_kind(meta, where="controller"):
-    """"class" or "clip" from a component's meta (ValueError on anything else)."""
+    """One of KINDS from a component's meta (ValueError on anything else)."""
     spec = meta.get("caption_features", {"kind": "class"}) if isinstance(meta, dict) else None
     if not isinstance(spec, dict) or spec.get("kind") not in KINDS:
-        raise ValueError(f"{where}: meta['caption_features'] must be {{'kind': 'class'}} or {{'kind': 'clip'}}, "
+        raise ValueError(f"{where}: meta['caption_features'] must be {{'kind': K}} with K one of {list(KINDS)}, "
                          f"got {spec!r}")
     return spec["kind"]
 
@@ -49,7 +53,8 @@ def feature_kind(meta, where="controller"):
 def controller_caption_features(captions, meta, caption_dim, text_encoder=None, where="controller"):
     """Caption features float32 [B, caption_dim] for a controller whose component meta is `meta`.
 
-    text_encoder: a t2mjax.captions.CaptionEncoder (e.g. over a bundle's clip component), needed for kind "clip".
+    text_encoder: a bundle's text encoder (t2mjax.captions.CaptionEncoder over its clip component, or a
+    t2mjax.text_table.TableEncoder), needed for kind "clip" and used for kind "seeded" when it is a table.
     ValueError when the features cannot be made or their width is not the controller's caption_dim.
     """
     captions = list(captions)
@@ -64,7 +69,16 @@ def controller_caption_features(captions, meta, caption_dim, text_encoder=None, 
         table = {name: class_feature(name) for name in CAPTION_CLASSES}
         return np.stack([table[caption_class(caption)] for caption in captions]) if captions else \
             np.zeros((0, CLASS_DIM), np.float32)
-    if text_encoder is None:
+    if kind == "seeded":
+        if hasattr(text_encoder, "match"):  # a text table: the nearest training caption's feature
+            features = np.asarray(text_encoder.encode(captions), np.float32)
+        else:
+            features = np.stack([seeded_feature(caption, caption_dim) for caption in captions])
+        if features.shape[1:] != (caption_dim,):
+            raise ValueError(f"{where}: caption_dim is {caption_dim}, but the text table gives {features.shape[1:]}-"
+                             f"wide features; the bundle does not match the controller")
+        return features
+    if text_encoder is None or hasattr(text_encoder, "match"):
         raise ValueError(f"{where}: its caption features are CLIP's (meta caption_features kind 'clip'); give a "
                          f"bundle whose clip component encodes the captions (--bundle)")
     if text_encoder.width != caption_dim:
