@@ -78,7 +78,9 @@ def _edited(value):
 
 
 def test_every_config_field_edit_is_found(saved):
-    for name in bundle.COMPONENTS:
+    present = [name for name in bundle.COMPONENTS if (saved / name).is_dir()]  # "text" is optional
+    assert {"clip", "vq", "gpt", "controller"} <= set(present)
+    for name in present:
         path = saved / name / components.DESCRIPTION
         original = path.read_text()
         try:
