@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# The measured body runs (issue 16) on the shared clips: dataset build with mirroring, the VQ-VAE, then the
+# windowed body GPT on its tokens with seeded caption features (what the default model's text table gives).
+# The measured runs are runs/body/{vq,gpt} (bench/results/train_body.md); this script writes to OUT
+# (default runs/body-rerun, so that it never resumes or replaces them) the same runs by their step counts: the
+# same batches and keys, so the same parameters (a run's step n draws from fold_in(key, n)). A rerun into an
+# existing OUT resumes it. Unloaded, the whole script takes well under 20 minutes on the 2-core CPU.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+DATA=${DATA:-runs/data/shared}
+OUT=${OUT:-runs/body-rerun}
+VQ_STEPS=${VQ_STEPS:-683}   # what the measured VQ run reached in 9.5 minutes
+GPT_STEPS=${GPT_STEPS:-460}  # the measured GPT run: 354 steps in 10 minutes, resumed to 460
+step() { echo "== $*"; }
+timed() { local start=$SECONDS; "$@"; echo "   ($((SECONDS - start)) s)"; }
+
+step "dataset (mirrored) -> $DATA"
+timed "$PY" -m t2mjax data build "${SRC:-../shared/data/kimodo-soma30-examples}" --mirror --out "$DATA" --quiet
+step "VQ-VAE -> $OUT/vq"
+timed "$PY" -m t2mjax train vq --dataset "$DATA" --out "$OUT/vq" --steps "$VQ_STEPS" \
+    --lr 6e-4 --warm-up 100 --root-weight 30 --no-progress
+step "body GPT (windowed, seeded caption features) -> $OUT/gpt"
+timed "$PY" -m t2mjax train gpt --dataset "$DATA" --vq "$OUT/vq/vq" --out "$OUT/gpt" --steps "$GPT_STEPS" \
+    --eval-every 250 --windowed --caption-features seeded --lr 1e-3 --no-progress
+step "sampled clip: bone lengths against the skeleton"
+timed "$PY" -m bench.body_sample --vq "$OUT/vq/vq" --gpt "$OUT/gpt/gpt" --seeds 2 --out "$OUT/sample.json"
