@@ -351,7 +351,10 @@ def rollout(variables, cfg, caption_BC: Float[Array, "B C"], waypoints_BK3: Floa
     num_steps = cfg.max_frames if num_steps is None else num_steps
     waypoints, mask, step = make_step_fn(variables, cfg, caption_BC, waypoints_BK3, mask_BK)
     position, head = initial_state(cfg, waypoints, mask, start_B2, start_heading_B)
-    h = jnp.zeros((waypoints.shape[0], cfg.hidden_dim), jnp.float32)
+    # The carry takes the parameters' dtype (float32; float64 in gradient checks) so the scan's types agree.
+    dtype = jnp.result_type(*jax.tree_util.tree_leaves(variables))
+    h = jnp.zeros((waypoints.shape[0], cfg.hidden_dim), dtype)
+    position, head = position.astype(dtype), head.astype(dtype)
 
     def scan_step(carry, frame):
         if stop is None:

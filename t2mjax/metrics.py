@@ -101,6 +101,20 @@ def waypoint_error(path_xz, waypoints, mask):
     return masked_mean(path_errors(path_xz, waypoints), mask, axis=-1)
 
 
+def up_to_last_waypoint(waypoints, mask, num_frames):
+    """[..., T] bool: the frames t <= the last constrained frame (none when no row is valid)."""
+    last = jnp.max(jnp.where(mask, waypoints[..., 0], -1.0), axis=-1)
+    return jnp.arange(num_frames) <= last[..., None]
+
+
+def path_error(path_xz, reference_xz, waypoints, mask):
+    """Path error (m) [...]: mean distance between path_xz and reference_xz [..., T, 2] over the frames up to
+    the last constrained frame (frame 0 included): how far the path strays between its targets (in the
+    single-keyframe mode, all the way to the keyframe)."""
+    span = up_to_last_waypoint(waypoints, mask, path_xz.shape[-2])
+    return masked_mean(safe_norm(path_xz - reference_xz), span, axis=-1)
+
+
 # ---------------------------------------------------------------- feet
 
 

@@ -120,7 +120,7 @@ def test_score_gives_every_reported_metric_per_case():
     mask = jnp.zeros((2, frames), bool).at[:, :2].set(True)
     valid = jnp.asarray([12, 6], jnp.int32)
     scores = jax.jit(scoring.score)(features, valid, jnp.asarray([12, 12], jnp.int32), waypoints, mask,
-                                    jnp.zeros((2, frames)))
+                                    jnp.zeros((2, frames)), jnp.zeros((2, frames, 2)))
     assert set(scores) == set(scoring.METRICS) | set(scoring.EXTRA) | {"errors_m"}
     np.testing.assert_allclose(scores["root_error_cm"], [0.0, 30.0], atol=1e-4)
     np.testing.assert_allclose(scores["acc_10cm"], [1.0, 0.0])

@@ -1,38 +1,22 @@
-"""Controller training data: clips from a directory, procedural paths, caption features.
+"""The controller's real data, from a dataset built by `t2mjax data build` (t2mjax.data).
 
-Axis letters: N clips, T frames. Paths are ground (x, z) in metres; angles are psi = atan2(dz, dx).
+Axis letters: B batch, T frames (the training window), N body windows of the pool.
 
-Clip directory format (`load_clip_dir(path)`): every entry below `path`, in sorted order, that is
-- `NAME.npy`: 369-d features [T, 369] (t2mjax.motion layout);
-- `NAME.npz` with `features` [T, 369], or with `posed_joints` [T, 30, 3] + `global_rot_mats` [T, 30, 3, 3]
-  (encoded with t2mjax.motion.encode_features);
-- a folder `NAME/` holding `motion.npz` as above (the layout of ../shared/data/kimodo-soma30-examples).
-The GT root path is root(features)[..., [0, 2]] (the smoothed root) and the GT facing is
-psi = pi/2 - heading_angle(features). The caption feature [512] is, in this order of preference: an npz key
-`caption_feat`, a file `NAME.caption.npy` beside the clip or `caption_feat.npy` in its folder; otherwise the
-caption text (an npz key `caption`, or meta.json's "text" / first of "texts" in the folder) is mapped to a
-caption class by keywords ("backward" -> walk backward, "jog"/"run" -> jog, else walk) and gets that class's
-fixed random feature (`class_features`). A clip without any of these is an error.
-
-Caption features without CLIP: there are no CLIP weights on these machines, so each caption class has a fixed
-random vector (standard normal, 512-d, seeded by the class name): the controller learns class-conditional
-behaviour (speed range, backward facing) from it. Real CLIP features replace it once the text tower is loaded.
+- Real rows: t2mjax.data's grain pipeline (a seeded shuffle of the split's clips, a random window of T frames
+  and its best caption), with each window's smoothed root path (from its first frame), GT facing
+  (psi = pi/2 - heading, unwrapped: t2mjax.data.transforms.ControllerTargets) and its own 369-d features as
+  the body the body-aware losses recompose.
+- Bodies for procedural rows: every window of T frames at a stride of the split's clips, grouped by caption
+  class (t2mjax.caption_features.caption_class); a procedural row of class c borrows one of class c, with its
+  caption. Clips shorter than T give no window; a split with none at all is an error.
 """
 
-import json
-import pathlib
-
+import grain
 import numpy as np
 
 from t2mjax import motion
-from t2mjax.caption_features import caption_class, class_feature
-from train import paths as procedural
-
-CAPTION_DIM = 512
-
-
-def class_features(names=procedural.CAPTION_CLASSES, dim=CAPTION_DIM):
-    return np.stack([class_feature(name, dim) for name in names])
+from t2mjax.caption_features import CAPTION_CLASSES, caption_class
+from t2mjax.data import loader, records, transforms
 
 
 def path_and_facing(features):
@@ -42,106 +26,88 @@ def path_and_facing(features):
     return root[..., [0, 2]].astype(np.float32), np.unwrap(np.pi / 2 - theta, axis=-1).astype(np.float32)
 
 
-def _features_from_npz(data, where):
-    if "features" in data:
-        return np.asarray(data["features"], np.float32)
-    if "posed_joints" in data and "global_rot_mats" in data:
-        return np.asarray(motion.encode_features(data["posed_joints"], data["global_rot_mats"]), np.float32)
-    raise ValueError(f"{where}: an npz clip needs `features` or `posed_joints` + `global_rot_mats`, has {sorted(data)}")
+class WithBody(grain.transforms.Map):
+    """A RandomWindow element -> ControllerTargets' {path, facing, caption, clip, start} plus "body" [T, 369]."""
+
+    def map(self, element):
+        return {**transforms.ControllerTargets().map(element), "body": np.asarray(element["features"], np.float32)}
 
 
-def _caption_text(folder, data):
-    if data is not None and "caption" in data:
-        return str(data["caption"])
-    meta = folder / "meta.json" if folder is not None else None
-    if meta is not None and meta.is_file():
-        info = json.loads(meta.read_text())
-        if "text" in info:
-            return info["text"]
-        if info.get("texts"):
-            return info["texts"][0]
-    return None
+def long_enough(dataset, split, window):
+    """Positions of `split` with at least `window` frames; ValueError naming the longest clip when none is."""
+    if dataset.kind != records.SOMA369:
+        raise ValueError(f"dataset: the controller trains on {records.SOMA369} clips, {dataset.directory} holds "
+                         f"{dataset.kind}")
+    positions = dataset.positions(split, min_frames=window)
+    if not positions:
+        lengths = [dataset.clips[p]["frames"] for p in dataset.positions(split)]
+        longest = max(lengths) if lengths else 0
+        raise ValueError(f"dataset: no {split!r} clip of {dataset.directory} has a path of at least window = "
+                         f"{window} frames (the longest has {longest}); lower --window or add longer clips")
+    return positions
 
 
-def load_clip(entry):
-    """One clip: {'name', 'path' [T, 2], 'facing' [T], 'caption_feat' [512], 'caption'} from a directory entry."""
-    entry = pathlib.Path(entry)
-    folder, data = None, None
-    if entry.is_dir():
-        folder, file = entry, entry / "motion.npz"
-        if not file.is_file():
-            raise ValueError(f"{entry}: a clip folder needs motion.npz")
-    else:
-        file = entry
-    if file.suffix == ".npy":
-        features = np.asarray(np.load(file), np.float32)
-    else:
-        data = dict(np.load(file))
-        features = _features_from_npz(data, file)
-    if features.ndim != 2 or features.shape[1] != motion.NUM_FEATURES or features.shape[0] < 2:
-        raise ValueError(f"{file}: features must be [T >= 2, {motion.NUM_FEATURES}], got {features.shape}")
-    if not np.all(np.isfinite(features)):
-        raise ValueError(f"{file}: features contain NaN or inf")
-    caption = _caption_text(folder, data)
-    beside = entry.with_name(entry.stem + ".caption.npy") if folder is None else folder / "caption_feat.npy"
-    if data is not None and "caption_feat" in data:
-        feature = np.asarray(data["caption_feat"], np.float32)
-    elif beside.is_file():
-        feature = np.asarray(np.load(beside), np.float32)
-    elif caption is not None:
-        feature = class_feature(caption_class(caption))
-    else:
-        raise ValueError(f"{entry}: no caption feature (caption_feat key, {beside.name}) and no caption text")
-    if feature.shape != (CAPTION_DIM,):
-        raise ValueError(f"{entry}: caption feature must be [{CAPTION_DIM}], got {feature.shape}")
-    path, facing = path_and_facing(features)
-    return {"name": entry.name, "path": path, "facing": facing, "caption_feat": feature, "caption": caption}
+def short_clips(dataset, split, window):
+    """Ids of the clips of `split` too short for the window (they are not used; the run log says so)."""
+    return [dataset.clips[p]["id"] for p in dataset.positions(split) if dataset.clips[p]["frames"] < window]
 
 
-def load_clip_dir(directory):
-    """(clips, skipped): every clip under `directory` (module docstring) in sorted order, and the names of
-    the .npy files that are not [T, 369] features (e.g. a skeleton's rest joints), for the caller to report."""
-    directory = pathlib.Path(directory)
-    if not directory.is_dir():
-        raise FileNotFoundError(f"{directory}: clip directory not found")
-    clips, skipped = [], []
-    for entry in sorted(directory.iterdir()):
-        if entry.suffix == ".npy" and not entry.name.endswith(".caption.npy"):
-            shape = np.load(entry, mmap_mode="r").shape
-            if len(shape) != 2 or shape[1] != motion.NUM_FEATURES:
-                skipped.append(f"{entry.name} (shape {shape}, not [T, {motion.NUM_FEATURES}])")
-                continue
-            clips.append(load_clip(entry))
-        elif entry.suffix == ".npz" or (entry / "motion.npz").is_file():
-            clips.append(load_clip(entry))
-    if not clips:
-        raise ValueError(f"{directory}: no clips (.npy, .npz, or folders with motion.npz)")
-    return clips, skipped
+def real_loader(dataset, *, window, batch_size, seed, split, worker_count=0):
+    """grain batches {path [B, T, 2], facing [B, T], caption [B], body [B, T, 369], clip, start} of `split`."""
+    long_enough(dataset, split, window)
+    return loader.make_loader(dataset, [transforms.RandomWindow(window), WithBody()], batch_size=batch_size,
+                              seed=seed, split=split, min_frames=window, worker_count=worker_count)
 
 
-def windows(clips, T, stride):
-    """Fixed-length training windows from clips: {'path' [N, T, 2] (start at the origin), 'facing' [N, T], 'caption_feat'}.
+class BodyPool:
+    """Body windows of T frames (every `stride` frames of each long-enough clip of `split`) by caption class."""
 
-    Clips shorter than T give none; they are returned by name in 'skipped' so the caller can say so.
-    """
-    out = {"path": [], "facing": [], "caption_feat": [], "skipped": []}
-    for clip in clips:
-        length = len(clip["path"])
-        if length < T:
-            out["skipped"].append(f"{clip['name']} ({length} frames < {T})")
-            continue
-        for start in range(0, length - T + 1, stride):
-            window = clip["path"][start:start + T]
-            out["path"].append(window - window[:1])
-            out["facing"].append(clip["facing"][start:start + T])
-            out["caption_feat"].append(clip["caption_feat"])
-    for key in ("path", "facing", "caption_feat"):
-        out[key] = np.asarray(out[key], np.float32)
-    return out
+    def __init__(self, dataset, split, window, stride):
+        self.dataset, self.window = dataset, window
+        self.entries = {name: [] for name in CAPTION_CLASSES}  # class -> [(position, start, caption)]
+        for position in long_enough(dataset, split, window):
+            segments = np.array([[c["start"], c["end"]] for c in dataset.clips[position]["captions"]], np.int64)
+            texts = tuple(c["text"] for c in dataset.clips[position]["captions"])
+            for start in range(0, dataset.clips[position]["frames"] - window + 1, stride):
+                overlap = np.minimum(segments[:, 1], start + window) - np.maximum(segments[:, 0], start)
+                caption = texts[int(np.argmax(overlap))]  # the most-overlapping segment (the earliest on a tie)
+                self.entries[caption_class(caption)].append((position, start, caption))
+
+    def classes_without_bodies(self):
+        return [name for name, entries in self.entries.items() if not entries]
+
+    def draw_any(self, rng):
+        """(body, caption) of a random window of any class (for a class the split has no window of)."""
+        entries = [entry for group in self.entries.values() for entry in group]
+        position, start, caption = entries[int(rng.integers(len(entries)))]
+        return np.asarray(self.dataset.features(position)[start:start + self.window], np.float32), caption
+
+    def draw(self, rng, class_index):
+        """(body [T, 369] float32, caption) of a random window of the class, or None when it has none."""
+        entries = self.entries[CAPTION_CLASSES[class_index]]
+        if not entries:
+            return None
+        position, start, caption = entries[int(rng.integers(len(entries)))]
+        body = np.asarray(self.dataset.features(position)[start:start + self.window], np.float32)
+        return body, caption
 
 
-def rotate(path_NT2, facing_NT, angle_N):
-    """Rotate paths about the origin and their facings by angle_N (psi convention): augmentation."""
-    cos, sin = np.cos(angle_N)[:, None], np.sin(angle_N)[:, None]
-    x, z = path_NT2[..., 0], path_NT2[..., 1]
-    return np.stack([cos * x - sin * z, sin * x + cos * z], -1), facing_NT + angle_N[:, None]
+def fixed_windows(dataset, split, window, stride):
+    """Every window of `split` at `stride` (for evaluation): {path [N, T, 2], facing [N, T], caption [N], clip [N]}
+    or None when the split has no clip of `window` frames."""
+    rows = {"path": [], "facing": [], "caption": [], "clip": []}
+    for position in dataset.positions(split, min_frames=window):
+        features = np.asarray(dataset.features(position), np.float32)
+        texts = [c["text"] for c in dataset.clips[position]["captions"]]
+        for start in range(0, len(features) - window + 1, stride):
+            path, facing = path_and_facing(features[start:start + window])
+            rows["path"].append(path - path[:1])
+            rows["facing"].append(facing)
+            rows["caption"].append(texts[0] if len(texts) == 1 else transforms.caption_for_window(
+                np.array([[c["start"], c["end"]] for c in dataset.clips[position]["captions"]]), tuple(texts),
+                start, window, np.random.default_rng(0)))
+            rows["clip"].append(dataset.clips[position]["id"])
+    if not rows["path"]:
+        return None
+    return {"path": np.stack(rows["path"]), "facing": np.stack(rows["facing"]), "caption": rows["caption"],
+            "clip": rows["clip"]}

@@ -97,11 +97,26 @@ def _seeds(seeds):
     return [int(s) for s in seeds]
 
 
-def build_cases(dataset, modes=modes_io.MODES, seeds=4, max_frames=DEFAULT_MAX_FRAMES, split=None):
+def resolve_clips(dataset, names):
+    """Clip ids (mirrored copies excluded) for `names`: full ids or the last part of one ('05_root_path')."""
+    ids = [clip["id"] for clip in dataset.clips if clip.get("mirror_of") is None]
+    resolved = []
+    for name in names:
+        matches = [clip_id for clip_id in ids if name in (clip_id, clip_id.rsplit("/", 1)[-1])]
+        if len(matches) != 1:
+            found = "no clip" if not matches else f"{len(matches)} clips ({matches})"
+            raise ValueError(f"clips: {name!r} names {found} of {dataset.directory}; name one of {ids}")
+        resolved.append(matches[0])
+    return resolved
+
+
+def build_cases(dataset, modes=modes_io.MODES, seeds=4, max_frames=DEFAULT_MAX_FRAMES, split=None, clips=None):
     """Cases of every clip of `dataset` (a MotionDataset; mirrored copies left out) in `split` (None: all), in
     each mode and seed. seeds: a count n (seeds 0 .. n-1) or a list. A clip longer than max_frames gives a
     window of max_frames frames at a seeded start. Everything drawn from default_rng([seed, crc32(clip id),
-    mode index]), so a case does not depend on the other clips or on the order of the modes."""
+    mode index]), so a case does not depend on the other clips or on the order of the modes. clips: only
+    these clips (ids or short names, resolve_clips), e.g. a trainer's held-out ones."""
+    chosen_ids = None if clips is None else set(resolve_clips(dataset, clips))
     modes = modes_io.check_modes(modes)
     seeds = _seeds(seeds)
     if isinstance(max_frames, bool) or not isinstance(max_frames, (int, np.integer)) or max_frames < 2:
@@ -112,7 +127,7 @@ def build_cases(dataset, modes=modes_io.MODES, seeds=4, max_frames=DEFAULT_MAX_F
     cases = []
     for position in dataset.positions(split, min_frames=2):
         clip = dataset.clips[position]
-        if clip.get("mirror_of") is not None:
+        if clip.get("mirror_of") is not None or (chosen_ids is not None and clip["id"] not in chosen_ids):
             continue
         features = np.asarray(dataset.features(position))
         frames = min(len(features), int(max_frames))

@@ -1,11 +1,13 @@
 """The benchmark report: per-case JSON lines, mean figures per system and mode, and the Markdown tables.
 
 Every figure of a (system, mode) cell is the mean over its cases of the per-case value (Kimodo's reduction: a
-case's root error is the mean over its constrained frames; its accuracy the share of them within 10 cm).
+case's root error is the mean over its constrained frames; its accuracy the share of them within 10 cm). The
+controller's own figures are also given as medians over the cases (MEDIAN_METRICS), the reduction its goals use.
 """
 
 import json
 import math
+import statistics
 
 from t2mjax.evaluation import scoring
 
@@ -19,10 +21,14 @@ PUBLISHED = (
     ("C-T2M", 3.94, 0.957, 0.583, 0.582),
 )
 PUBLISHED_COLUMNS = ("root_error_cm", "acc_10cm", "foot_skate_mps", "contact_consistency")
+MEDIAN_METRICS = ("heading_error_deg", "jitter_deg_per_frame", "waypoint_error_cm", "acc_10cm", "path_error_cm",
+                  "foot_skate_mps")
 
 
-def summarise(records, variants, modes):
-    """{variant: {mode or OVERALL: {"cases": n, metric: mean}}} over the METRICS of scoring."""
+def summarise(records, variants, modes, names=tuple(scoring.METRICS), reduce=None):
+    """{variant: {mode or OVERALL: {"cases": n, metric: mean}}} over the METRICS of scoring (reduce: another
+    reduction of the per-case values, e.g. statistics.median)."""
+    reduce = reduce or (lambda values: math.fsum(values) / len(values))
     summary = {}
     for variant in variants:
         mine = [record for record in records if record["system"] == variant]
@@ -32,10 +38,15 @@ def summarise(records, variants, modes):
             if not chosen:
                 continue
             cells[mode] = {"cases": len(chosen)}
-            for name in scoring.METRICS:
-                cells[mode][name] = math.fsum(record[name] for record in chosen) / len(chosen)
+            for name in names:
+                cells[mode][name] = reduce([record[name] for record in chosen])
         summary[variant] = cells
     return summary
+
+
+def medians(records, variants, modes):
+    """{variant: {mode or OVERALL: {"cases": n, metric: median over cases}}} of MEDIAN_METRICS."""
+    return summarise(records, variants, modes, MEDIAN_METRICS, statistics.median)
 
 
 def _cells(values):
@@ -72,8 +83,27 @@ def full_table(summary, variants, modes):
     return lines
 
 
-def markdown(summary, variants, modes, seconds, header=()):
-    """The whole report as Markdown text."""
+def median_table(medians_, variants, modes):
+    """MEDIAN_METRICS as medians over the cases, one row per (system, mode) and one overall row per system."""
+    labels = [scoring.METRICS[name][0] for name in MEDIAN_METRICS]
+    lines = ["| system | mode | cases | " + " | ".join(labels) + " |", "|---" * (len(labels) + 3) + "|"]
+    for variant in variants:
+        for mode in list(modes) + [OVERALL]:
+            cell = medians_[variant].get(mode)
+            if cell is not None:
+                name = f"**{mode}**" if mode == OVERALL else mode
+                lines.append(f"| {variant} | {name} | {cell['cases']} | "
+                             + " | ".join(_cells((metric, cell[metric]) for metric in MEDIAN_METRICS)) + " |")
+    return lines
+
+
+def markdown(summary, variants, modes, seconds, header=(), medians_=None):
+    """The whole report as Markdown text (with medians_, also the table of medians over cases)."""
+    median_lines = [] if medians_ is None else [
+        "## Medians over cases (the controller's figures)", "",
+        "heading err: mean |heading - the window's own heading| over a case's frames; waypoint err: the delivered "
+        "root at the constrained frames after 0; path err: the delivered root against the window's own smoothed "
+        "root over the frames up to the last constrained one.", "", *median_table(medians_, variants, modes), ""]
     lines = ["# Path-following benchmark (t2mjax eval)", "", *header, "",
              "## Overall, beside the published table", "",
              "The published rows were measured on another split (Kimodo's path split), with other clips: "
@@ -83,7 +113,7 @@ def markdown(summary, variants, modes, seconds, header=()):
              "Definitions: docs/EVALUATION.md. skate: mean foot-joint speed (m/s) in predicted contact; traj err: "
              "share of cases with a constrained frame farther than 20 / 50 cm; loc err: share of constrained frames "
              "farther than 50 cm; valid: share of the frames before the body ran out of travel.", "",
-             *full_table(summary, variants, modes), "",
+             *full_table(summary, variants, modes), "", *median_lines,
              "## Time", "",
              "| system | cases | wall s (compilation included) |", "|---|---|---|"]
     lines += [f"| {variant} | {summary[variant][OVERALL]['cases']} | {seconds[variant]:.1f} |" for variant in variants]

@@ -133,7 +133,8 @@ def _check_inputs(cases, dataset, names, controller, engine, text_encoder):
 
 
 def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fps):
-    """(features [B, F, 369], valid_len [B], the window's own heading [B, F]) of one system on one chunk."""
+    """(features [B, F, 369], valid_len [B], the window's own heading [B, F] and root path [B, F, 2]) of one
+    system on one chunk."""
     caption_BC, variables, cfg = None, None, None
     if name in systems.NEEDS_CONTROLLER:
         members = list(chunk.cases) + [chunk.cases[0]] * (chunk.rows - len(chunk.cases))
@@ -143,8 +144,8 @@ def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fp
     out = _outputs("gt" if name == "engine" else name, arrays.body, arrays.frames, arrays.canonical, arrays.waypoints,
                    arrays.mask, caption_BC, variables, cfg, fps)
     if name == "engine":
-        return (*_engine_outputs(engine, chunk, cases, arrays), out.gt_heading)
-    return out.features, out.valid_len, out.gt_heading
+        return (*_engine_outputs(engine, chunk, cases, arrays), out.gt_heading, out.gt_path)
+    return out.features, out.valid_len, out.gt_heading, out.gt_path
 
 
 def evaluate(cases, dataset, system_names, controller=None, engine=None, text_encoder=None, cleanup=False,
@@ -165,16 +166,16 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
         raw, cleaned, cleanup_seconds = {}, {}, 0.0  # case index -> record
         for chunk, arrays in tqdm(list(zip(chunks, chunk_inputs)), desc=f"eval {name}", unit="chunk",
                                   disable=not progress, leave=False):
-            features, valid, gt_heading = _system_outputs(name, chunk, arrays, cases, captions, controller, engine,
-                                                          fps)
+            features, valid, gt_heading, gt_path = _system_outputs(name, chunk, arrays, cases, captions, controller,
+                                                                   engine, fps)
             scores = jax.device_get(_score(features, valid, arrays.frames, arrays.waypoints, arrays.mask, gt_heading,
-                                           fps))
+                                           gt_path, fps))
             raw.update((index, _record(cases[index], name, scores, row)) for row, index in enumerate(chunk.cases))
             if cleanup:
                 cleanup_started = time.perf_counter()
                 pinned, report = _cleanup(features, None, valid, fps=fps)
                 scores = jax.device_get(_score(pinned, valid, arrays.frames, arrays.waypoints, arrays.mask,
-                                               gt_heading, fps))
+                                               gt_heading, gt_path, fps))
                 report = jax.device_get(report)
                 cleaned.update((index, _record(cases[index], name + CLEANUP_SUFFIX, scores, row, report))
                                for row, index in enumerate(chunk.cases))

@@ -24,14 +24,19 @@ METRICS = {
     "avg_error_m": ("avg err m", "{:.4f}"),
     "heading_error_deg": ("heading err deg", "{:.2f}"),
     "jitter_deg_per_frame": ("jitter deg/frame", "{:.3f}"),
+    "waypoint_error_cm": ("waypoint err cm", "{:.2f}"),
+    "path_error_cm": ("path err cm", "{:.1f}"),
     "valid_fraction": ("valid", "{:.3f}"),
 }
 EXTRA = ("foot_skate_from_height_mps", "loc_fail_20cm", "constrained_frames")  # in the per-case lines only
 
 
-def score(features_BF, valid_B, frames_B, waypoints_BK3, mask_BK, gt_heading_BF, fps=30.0):
-    """{metric: [B]} (METRICS and EXTRA) plus "errors_m" [B, K]: the pelvis-target distance at each waypoint row."""
+def score(features_BF, valid_B, frames_B, waypoints_BK3, mask_BK, gt_heading_BF, gt_path_BF2, fps=30.0):
+    """{metric: [B]} (METRICS and EXTRA) plus "errors_m" [B, K]: the pelvis-target distance at each waypoint row.
+
+    gt_path_BF2: the window's own smoothed root (x, z), the reference of the path error."""
     joints = motion.features_to_joints(features_BF)
+    root_BF2 = motion.root(features_BF)[..., (0, 2)]
     contacts = motion.contacts(features_BF)
     heading = motion.heading_angle(features_BF)
     mask = mask_BK
@@ -48,6 +53,8 @@ def score(features_BF, valid_B, frames_B, waypoints_BK3, mask_BK, gt_heading_BF,
         "avg_error_m": metrics.average_error(joints, waypoints_BK3, mask),
         "heading_error_deg": metrics.heading_error(heading, gt_heading_BF, valid_len=frames_B),
         "jitter_deg_per_frame": metrics.jitter(heading, valid_len=valid_B),
+        "waypoint_error_cm": 100.0 * metrics.waypoint_error(root_BF2, waypoints_BK3, mask & (waypoints_BK3[..., 0] > 0)),
+        "path_error_cm": 100.0 * metrics.path_error(root_BF2, gt_path_BF2, waypoints_BK3, mask),
         "valid_fraction": valid_B.astype(features_BF.dtype) / frames_B.astype(features_BF.dtype),
         "foot_skate_from_height_mps": metrics.foot_skate_from_height(joints, fps, valid_len=valid_B),
         "loc_fail_20cm": metrics.location_error(joints, waypoints_BK3, mask, near),

@@ -29,6 +29,7 @@ class Output(NamedTuple):
     features: jax.Array  # [B, F, 369]
     valid_len: jax.Array  # [B] int32: frames before the body ran out of travel (<= T)
     gt_heading: jax.Array  # [B, F] the window's own 369 heading (the target of the heading error)
+    gt_path: jax.Array  # [B, F, 2] the window's own smoothed root (x, z) (the reference of the path error)
 
 
 def in_case_frame(body_BF, canonical_B):
@@ -84,14 +85,15 @@ def outputs(name, body_BF, frames_B, canonical_B, waypoints_BK3, mask_BK, captio
     controller's (only controller and naive use them)."""
     body_BF = in_case_frame(body_BF, canonical_B)
     gt_heading_BF = motion.heading_angle(body_BF)
+    gt_path_BF2 = motion.root(body_BF)[..., (0, 2)]
     if name == "gt":
-        return Output(body_BF, frames_B, gt_heading_BF)
+        return Output(body_BF, frames_B, gt_heading_BF, gt_path_BF2)
     if name == "recompose-gt":
         features, valid = recompose_on(body_BF, frames_B, *own_path(body_BF), fps)
-        return Output(features, valid, gt_heading_BF)
+        return Output(features, valid, gt_heading_BF, gt_path_BF2)
     if name not in NEEDS_CONTROLLER:
         raise ValueError(f"system: {name!r} is not one of {list(ARRAY_SYSTEMS)}")
     paths = controller_path(variables, cfg, caption_BC, waypoints_BK3, mask_BK, frames_B, body_BF.shape[1])
     place = recompose_on if name == "controller" else unwarped_on
     features, valid = place(body_BF, frames_B, *paths, fps)
-    return Output(features, valid, gt_heading_BF)
+    return Output(features, valid, gt_heading_BF, gt_path_BF2)
