@@ -7,7 +7,7 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 # constraints.txt pins every version the tests were run with.
-.venv/bin/python -m pip install -q -c constraints.txt -e ".[convert,render,hub,demo,test]"
+.venv/bin/python -m pip install -q -c constraints.txt -e ".[convert,render,hub,demo,onnx,test]"
 # OpenAI's tokenizer is the test oracle for ours. Its package asks for torchvision, whose PyPI build breaks
 # the CPU torch here, and it only needs ftfy and regex for the tokenizer: install it without dependencies.
 .venv/bin/python -m pip install -q --no-deps "clip-anytorch==2.6.0"

@@ -27,7 +27,7 @@ PUBLISHED_FILES = (
 DEFAULT_FRAMES = 200
 BUNDLE_ENV = "T2MJAX_BUNDLE"
 # Components with a trainer under train/; each trainer owns its own options (python -m train.NAME --help).
-TRAINABLE = ("controller",)
+TRAINABLE = ("controller", "vq", "gpt")
 JOB_KEYS = {"caption", "waypoints", "frames", "seed", "name"}
 
 
@@ -189,7 +189,8 @@ def run_setup(args):
 
 def run_generate(args):
     generate = _library_function("t2mjax.outputs", "generate_to_files", "generate")
-    generate(bundle_dir=args.bundle, caption=args.caption, waypoints=args.waypoints, frames=args.frames,
+    generate(bundle_dir=_bundle_or_default(args.bundle), caption=args.caption, waypoints=args.waypoints,
+             frames=args.frames,
              seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units,
              force=args.force, cleanup=args.cleanup)
     return 0
@@ -198,7 +199,8 @@ def run_generate(args):
 def run_batch(args):
     generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
     jobs, problems = args.jobs_parsed
-    report = generate_batch(bundle_dir=args.bundle, jobs=jobs, out_dir=args.out, batch_size=args.batch_size,
+    report = generate_batch(bundle_dir=_bundle_or_default(args.bundle), jobs=jobs, out_dir=args.out,
+                            batch_size=args.batch_size,
                             mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup)
     print(report.summary(), file=sys.stderr)
     if report.interrupted:
@@ -217,6 +219,13 @@ def run_train(args):
     return trainer(args.trainer_args)
 
 
+def run_bundle(args):
+    assemble = _library_function("t2mjax.assemble", "assemble_bundle", "bundle")
+    assemble(args.out, vq=args.vq, gpt=args.gpt, controller=args.controller, stats=args.stats, clip=args.clip,
+             text=args.text, force=args.force)
+    return 0
+
+
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
@@ -225,16 +234,23 @@ def run_demo(args):
     if args.host not in LOOPBACK_HOSTS:
         print(f"t2mjax demo: warning: --host {args.host} serves the demo beyond this machine; anyone who can reach "
               f"it can drive the engine and download clips", file=sys.stderr)
-    serve(bundle_dir=args.bundle, host=args.host, port=args.port)
+    bundle_dir = None if args.synthetic else _bundle_or_default(args.bundle)  # None: the synthetic bundle
+    serve(bundle_dir=bundle_dir, host=args.host, port=args.port, stream=args.stream)
     return 0
 
 
 # ---------------------------------------------------------------- parser
 
+def _bundle_or_default(bundle):
+    from t2mjax import default_model  # no numpy or jax: finding a path only
+
+    return default_model.resolve(bundle)
+
+
 def _add_bundle(parser):
-    default = os.environ.get(BUNDLE_ENV)
-    parser.add_argument("--bundle", type=argtypes.existing_dir, default=default, required=default is None,
-                        help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV})")
+    parser.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
+                        help=f"bundle directory (`t2mjax convert`, `t2mjax bundle`; default: ${BUNDLE_ENV}, else the "
+                             f"packaged default model t2mjax-small)")
 
 
 def build_parser():
@@ -314,14 +330,34 @@ def build_parser():
     train.add_argument("trainer_args", nargs=argparse.REMAINDER, help="the trainer's own options")
     train.set_defaults(run=run_train, command_parser=train)
 
+    assemble = commands.add_parser("bundle", help="assemble a bundle from component directories and stats",
+                                   description="Assemble a bundle from trained or converted component directories "
+                                               "(t2mjax.components) and a bones_stats folder; the layout is read off "
+                                               "the stats. Without --clip or --text the bundle loads, but the "
+                                               "Engine needs a text component to generate.")
+    assemble.add_argument("--vq", required=True, type=argtypes.existing_dir, help="VQ component (e.g. RUN/vq)")
+    assemble.add_argument("--gpt", required=True, type=argtypes.existing_dir, help="GPT component (e.g. RUN/gpt)")
+    assemble.add_argument("--controller", required=True, type=argtypes.existing_dir, help="controller component")
+    assemble.add_argument("--stats", required=True, type=argtypes.existing_dir,
+                          help="Mean/Std/ActiveDims/ConstFill .npy folder: the VQ run's stats/ or a dataset's bones_stats")
+    text = assemble.add_mutually_exclusive_group()
+    text.add_argument("--clip", type=argtypes.existing_dir, default=None, help="CLIP text component (optional)")
+    text.add_argument("--text", type=argtypes.existing_dir, default=None,
+                      help="text-table component (t2mjax.text_table; optional): the text encoder of a bundle without CLIP")
+    assemble.add_argument("--out", required=True, help="bundle directory to create")
+    assemble.add_argument("--force", action="store_true", help="replace an existing bundle")
+    assemble.set_defaults(run=run_bundle, command_parser=assemble)
+
     demo = commands.add_parser("demo", help="interactive viewer (viser)",
                                description="Serve an interactive demo: type a caption, drag waypoints.")
-    # Unlike the other commands, a bundle is optional: without one the demo runs on the synthetic bundle.
     demo.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
-                      help=f"bundle directory made by `t2mjax convert` (default: ${BUNDLE_ENV}, else the synthetic "
-                           f"bundle of random weights)")
+                      help=f"bundle directory (default: ${BUNDLE_ENV}, else the packaged default model t2mjax-small)")
+    demo.add_argument("--synthetic", action="store_true",
+                      help="run on the tiny synthetic bundle of random weights instead (meaningless motion)")
     demo.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
     demo.add_argument("--port", type=argtypes.port_int, default=8081, help="port (default 8081, the published demo's)")
+    demo.add_argument("--stream", action="store_true",
+                      help="play each generated clip in chunks as they are sampled (Engine.stream)")
     demo.set_defaults(run=run_demo, command_parser=demo)
 
     from t2mjax.data.cli import add_data_commands  # argparse only; jax loads inside its run functions
@@ -330,6 +366,9 @@ def build_parser():
     from t2mjax.evaluation.cli import add_eval_commands  # argparse only, like add_data_commands
 
     add_eval_commands(commands)
+    from t2mjax.export.cli import add_export_command  # argparse only, like add_data_commands
+
+    add_export_command(commands)
     return parser
 
 

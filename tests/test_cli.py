@@ -70,8 +70,7 @@ def test_generate_argument_errors(bundle_dir, capsys, extra, message):
 def test_generate_other_required_arguments(bundle_dir, tmp_path, capsys):
     code, _, err = run_main(["generate", "--bundle", bundle_dir, "--caption", "  ", "--out", "c.npz"], capsys)
     assert code == 2 and "argument --caption: must not be empty" in err
-    code, _, err = run_main(["generate", "--caption", "walk", "--out", "c.npz"], capsys)
-    assert code == 2 and "--bundle" in err
+    assert cli.parse_args(["generate", "--caption", "walk", "--out", "c.npz"]).bundle is None  # the default model
     code, _, err = run_main(["generate", "--bundle", str(tmp_path / "none"), "--caption", "w", "--out", "c.npz"],
                             capsys)
     assert code == 2 and "argument --bundle: no such directory" in err

@@ -43,11 +43,17 @@ def test_help_names_every_system_and_mode_without_importing_jax():
 
 
 def test_class_caption_features_are_the_controller_trainers():
-    from train import data
+    import zlib
+
+    from train import controller_captions
 
     captions = ["A person jogs forward.", "A person walking backward points right", "a zombie walks", "runs away"]
     ours = caption_features.controller_caption_features(captions, {}, 512)
-    np.testing.assert_array_equal(ours, np.stack([data.class_feature(data.caption_class(c)) for c in captions]))
+    classes = ["jog", "walk backward", "walk", "jog"]  # the keyword rule, by hand
+    expected = np.stack([np.random.default_rng(zlib.crc32(name.encode())).standard_normal(512) for name in classes])
+    np.testing.assert_allclose(ours, expected, rtol=1e-6)
+    trainer = controller_captions.build("class", captions, 512).batch(captions)
+    np.testing.assert_array_equal(trainer, ours)
     assert caption_features.feature_kind({"caption_features": {"kind": "clip"}}) == "clip"
     with pytest.raises(ValueError, match="meta\\['caption_features'\\] must be"):
         caption_features.feature_kind({"caption_features": {"kind": "bert"}})
@@ -115,7 +121,6 @@ def test_a_case_longer_than_its_clip_is_a_clear_error(setup, capsys, tmp_path):
     ({"meta": {"caption_features": {"kind": "clip"}}}, [], "give a bundle whose clip component encodes the captions"),
     ({"meta": {"caption_features": {"kind": "text"}}}, [], "meta['caption_features'] must be"),
     ({"max_frames": 32}, [], "64 frames is more than the controller"),
-    (None, ["--systems", "engine"], "engine needs a bundle"),
     (None, ["--systems", "controller"], "need a trained controller (--controller RUN/controller)"),
 ])
 def test_a_controller_or_system_that_does_not_match_is_a_clear_error(setup, capsys, tmp_path, controller, extra,

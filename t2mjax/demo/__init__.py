@@ -4,8 +4,8 @@ Importing this package loads neither viser nor jax; `serve` imports them when ca
 """
 
 
-def serve(bundle_dir=None, host="127.0.0.1", port=8081):
+def serve(bundle_dir=None, host="127.0.0.1", port=8081, stream=False):
     """Serve the demo until interrupted (Ctrl-C); see t2mjax.demo.server.serve."""
     from t2mjax.demo import server
 
-    return server.serve(bundle_dir=bundle_dir, host=host, port=port)
+    return server.serve(bundle_dir=bundle_dir, host=host, port=port, stream=stream)

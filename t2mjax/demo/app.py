@@ -41,8 +41,10 @@ class Waypoint:
 class DemoApp:
     """The GUI of one viser server bound to a session.DemoEngine."""
 
-    def __init__(self, server, demo_engine, bundle_label, export_dir="t2mjax-demo-exports"):
+    def __init__(self, server, demo_engine, bundle_label, export_dir="t2mjax-demo-exports", stream=False):
         self.server = server
+        self._stream_initial = bool(stream)
+        self.streamed = 0  # while a stream runs: frames received so far (autoplay plays up to them); else 0
         self.engine = demo_engine
         self.export_dir = pathlib.Path(export_dir)
         self.waypoints = []
@@ -63,6 +65,8 @@ class DemoApp:
         banner = f"**t2mjax demo** - bundle: `{bundle_label}`"
         if self.engine.synthetic:
             banner += "\n\n<span style='color:#c62828'>**" + session_notice() + "**</span>"
+        elif getattr(self.engine, "summary", None):
+            banner += "\n\n" + self.engine.summary
         self.banner = gui.add_markdown(banner)
         self.status = gui.add_markdown("Pick a preset or add waypoints, then **generate**.")
 
@@ -94,6 +98,9 @@ class DemoApp:
             self.frames_slider = gui.add_slider("max frames", min=MIN_FRAMES, max=MAX_FRAMES, step=1,
                                                 initial_value=DEFAULT_FRAMES)
             self.seed_input = gui.add_number("seed", initial_value=0, min=0, max=2 ** 31 - 1, step=1)
+            self.stream_toggle = gui.add_checkbox("stream (play chunks as they arrive)",
+                                                  initial_value=self._stream_initial)
+            self.cleanup_toggle = gui.add_checkbox("foot cleanup (pin stance feet)", initial_value=False)
             self.generate_button = gui.add_button("generate")
             self.continue_button = gui.add_button("continue from current frame")
         with gui.add_folder("Playback"):
@@ -248,10 +255,40 @@ class DemoApp:
         with self._lock:
             started = time.time()
             free = bool(self.no_constraints.value)
+            self.engine.cleanup = bool(self.cleanup_toggle.value)
+            # Engine.stream has no cleanup: with the cleanup ticked the clip is generated whole, then shown.
+            if self.stream_toggle.value and not free and not self.engine.cleanup:
+                return self._generate_streaming(started)
             self.say("generating ...")
             clip = self.engine.generate(self.caption(), self.waypoint_rows(), self.frames(),
                                         int(self.seed_input.value), free=free)
             return self._show_clip(clip, "generated", started)
+
+    def _generate_streaming(self, started):
+        """generate through Engine.stream: the path at once, then each chunk's frames, played as they come."""
+        self.say("streaming ...")
+        path, first_chunk_ms = None, None
+        try:
+            for kind, value in self.engine.stream(self.caption(), self.waypoint_rows(), self.frames(),
+                                                  int(self.seed_input.value)):
+                if kind == "path":
+                    path = value
+                elif kind == "joints":
+                    if first_chunk_ms is None:
+                        first_chunk_ms = (time.time() - started) * 1e3
+                        self.view.show_clip(value, path, session.PATH_CONTROLLER)
+                        self.frame_slider.value = 0
+                    self.view.clip_joints = np.asarray(value, np.float32)
+                    self.frame_slider.max = max(len(value) - 1, 1)
+                    self.frame_slider.disabled = len(value) < 2
+                    self.streamed = len(value)
+                else:
+                    frame = int(self.frame_slider.value)
+                    clip = self._show_clip(value, f"streamed (first chunk after {first_chunk_ms:.0f} ms)", started)
+                    self.frame_slider.value = min(frame, clip.num_frames - 1)  # playback goes on where it was
+                    return clip
+        finally:
+            self.streamed = 0
 
     def continue_from_current(self):
         """Keep the clip up to the slider's frame and generate the rest with the current caption and path."""
@@ -260,6 +297,7 @@ class DemoApp:
                 raise ValueError("continue: generate a clip first")
             started = time.time()
             frame = int(self.frame_slider.value)
+            self.engine.cleanup = bool(self.cleanup_toggle.value)
             self.say(f"continuing from frame {frame} ...")
             clip = self.engine.continue_from(self.clip, frame, self.caption(), self.waypoint_rows(), self.frames(),
                                              int(self.seed_input.value), free=bool(self.no_constraints.value))
@@ -276,6 +314,11 @@ class DemoApp:
 
     def _play_loop(self):
         while not self._stop.wait(1.0 / self.engine.fps):
+            streamed = self.streamed
+            if streamed:  # a stream is arriving: play its frames as they come, then wait for the next chunk
+                if int(self.frame_slider.value) + 1 < streamed:
+                    self.frame_slider.value = int(self.frame_slider.value) + 1
+                continue
             clip = self.clip
             if clip is None or not self.autoplay.value or clip.num_frames < 2:
                 continue

@@ -1,12 +1,14 @@
 """Starting and stopping the demo: `start` (returns a running DemoApp, for tests and scripts) and `serve`
 (what `t2mjax demo` calls: start, then wait for Ctrl-C).
 
-Without a bundle the demo runs on the synthetic bundle (t2mjax.demo.synthetic) and says so on screen.
+Without a bundle the demo runs on the synthetic bundle (t2mjax.demo.synthetic) and says so on screen; a bundle
+with a card (t2mjax.default_model.summary) shows the card's summary instead.
 """
 
 import signal
 import threading
 
+from t2mjax import default_model
 from t2mjax.demo import synthetic
 
 DEFAULT_HOST = "127.0.0.1"
@@ -21,15 +23,17 @@ def load_engine(bundle_dir=None, log=print, cache=None):
     is_synthetic = bundle_dir is None
     path = synthetic.synthetic_bundle(cache, log=log) if is_synthetic else bundle_dir
     engine = Engine.load(str(path))
-    return session.DemoEngine(engine, synthetic=is_synthetic), str(path)
+    summary = None if is_synthetic else default_model.summary(path)
+    return session.DemoEngine(engine, synthetic=is_synthetic, summary=summary), str(path)
 
 
 def start(bundle_dir=None, host=DEFAULT_HOST, port=DEFAULT_PORT, export_dir="t2mjax-demo-exports", engine=None,
-          label=None, verbose=True, cache=None):
+          label=None, verbose=True, cache=None, stream=False):
     """A running DemoApp on a new viser server (port 0: any free port; app.server.get_port() tells which).
 
     `engine` (a DemoEngine) and `label` skip loading a bundle, e.g. to share one engine between servers;
-    `cache` is where the synthetic bundle lives (default: synthetic.cache_dir()).
+    `cache` is where the synthetic bundle lives (default: synthetic.cache_dir()); stream=True starts with the
+    "stream" box ticked (generate plays Engine.stream's chunks as they arrive).
     Stop it with stop(app).
     """
     import viser
@@ -40,7 +44,7 @@ def start(bundle_dir=None, host=DEFAULT_HOST, port=DEFAULT_PORT, export_dir="t2m
         engine, label = load_engine(bundle_dir, log=print if verbose else (lambda message: None), cache=cache)
     server = viser.ViserServer(host=host, port=port, label="t2mjax demo", verbose=verbose)
     try:
-        return DemoApp(server, engine, label or "(engine given)", export_dir=export_dir)
+        return DemoApp(server, engine, label or "(engine given)", export_dir=export_dir, stream=stream)
     except BaseException:
         server.stop()
         raise
@@ -51,9 +55,9 @@ def stop(app):
     app.server.stop()
 
 
-def serve(bundle_dir=None, host=DEFAULT_HOST, port=DEFAULT_PORT):
+def serve(bundle_dir=None, host=DEFAULT_HOST, port=DEFAULT_PORT, stream=False):
     """Serve the demo until Ctrl-C or SIGTERM (a background job ignores SIGINT), then stop the server."""
-    app = start(bundle_dir, host, port)
+    app = start(bundle_dir, host, port, stream=stream)
     if app.server.get_port() != port:  # viser moves to the next free port when the asked one is busy
         print(f"t2mjax demo: port {port} is busy; serving on port {app.server.get_port()} instead")
     print(f"t2mjax demo: http://{host}:{app.server.get_port()}  ({app.engine.segment_frames} frames per engine "

@@ -124,11 +124,14 @@ def joints_of(features):
 
 
 class DemoEngine:
-    """Wraps an Engine for the demo. `synthetic` marks a bundle of random weights."""
+    """Wraps an Engine for the demo. `synthetic` marks a bundle of random weights, `summary` is the bundle card's
+    one-line description (t2mjax.default_model.summary), `cleanup` pins the stance feet of controlled segments."""
 
-    def __init__(self, engine, synthetic=False):
+    def __init__(self, engine, synthetic=False, summary=None):
         self.engine = engine
         self.synthetic = synthetic
+        self.summary = summary
+        self.cleanup = False
         self.fps = float(engine.layout["fps"])
 
     @property
@@ -158,7 +161,7 @@ class DemoEngine:
     def _controlled(self, caption, rows, frames, key):
         """An engine Clip of `frames` <= segment_frames frames through `rows` (the segment's own numbering)."""
         self._check_count(rows)
-        return self.engine.generate([caption], [constraint_list(rows)], frames, key)[0]
+        return self.engine.generate([caption], [constraint_list(rows)], frames, key, cleanup=self.cleanup)[0]
 
     def _with_engine_clip(self, clip, start, engine_clip, segment, rows, notes):
         """`clip`'s frames [0, start) followed by all of `engine_clip`'s (the engine clip starts at `start`);
@@ -200,6 +203,27 @@ class DemoEngine:
             clip = self._with_engine_clip(None, 0, self._controlled(caption, head_rows, first, key),
                                           Segment(0, caption, False), head_rows, ())
         return self._extend(clip, caption, rows, frames, key, free, index=1)
+
+    def stream(self, caption, waypoints, frames, seed, chunk=30):
+        """generate's clip as Engine.stream makes it: yields ("path", P [T, 2]), then ("joints", [n, J, 3] of
+        the frames so far) per chunk of the first segment, then ("clip", DemoClip), the very clip of generate."""
+        caption = _check_caption(caption)
+        frames = _check_total(frames)
+        rows = _rows_within(waypoints, frames)
+        key = jax.random.PRNGKey(seed)
+        first = min(frames, self.segment_frames)
+        head_rows = rows[rows[:, 0] < first]
+        self._check_count(head_rows)
+        shown, engine_clip = [], None
+        for item in self.engine.stream(caption, constraint_list(head_rows), first, key, chunk=chunk):
+            if not hasattr(item, "start"):
+                yield "path", item.P
+                continue
+            shown.append(item.joints)
+            yield "joints", np.concatenate(shown)
+            engine_clip = item.clip
+        clip = self._with_engine_clip(None, 0, engine_clip, Segment(0, caption, False), head_rows, ())
+        yield "clip", self._extend(clip, caption, rows, frames, key, False, index=1)
 
     def continue_from(self, clip, frame, caption, waypoints, frames, seed, free=False):
         """Keep frames [0, frame) of `clip`, generate [frame, frames) from where it stands at `frame`."""
@@ -253,7 +277,7 @@ class DemoEngine:
         if covered:
             local = later - [start, 0.0, 0.0]  # the engine clip's numbering
             continued = self.engine.continue_clip(engine_clip, frame - start, caption, constraint_list(local),
-                                                  frame + length - start, segment_key)
+                                                  frame + length - start, segment_key, cleanup=self.cleanup)
             joined = self._with_engine_clip(clip, start, continued, segment, later, notes)
         else:  # no engine clip under `frame` (a free segment): a fresh one that starts where the body stands
             root_xz = clip.features[frame, [0, 2]]

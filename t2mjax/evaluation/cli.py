@@ -34,6 +34,13 @@ def _name_list(allowed, what):
     return parse
 
 
+def _clip_list(text):
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one clip id")
+    return names
+
+
 def _open_dataset(args, out, progress):
     from t2mjax.data import build, store
 
@@ -81,7 +88,7 @@ def run_eval(args):
         cases = cases_io.read_cases(args.cases)
     else:
         split = None if args.split == "all" else args.split
-        built = cases_io.build_cases(dataset, args.modes, args.seeds, args.max_frames, split)
+        built = cases_io.build_cases(dataset, args.modes, args.seeds, args.max_frames, split, args.only_clips)
         cases = cases_io.read_cases(cases_io.write_cases(out / "cases", built).parent)  # what runs is what is on disk
     cases_io.check_against(cases, dataset)
     print(f"t2mjax eval: {len(cases)} cases" + ("" if args.cases else f" written to {out / 'cases'}"), file=sys.stderr)
@@ -90,11 +97,10 @@ def run_eval(args):
     controller = runner.load_controller(args.controller) if args.controller else None
     engine = None
     if "engine" in args.systems:
-        if args.bundle is None:
-            raise ValueError("systems: engine needs a bundle (--bundle BUNDLE)")
+        from t2mjax import default_model
         from t2mjax.engine import Engine
 
-        engine = Engine.load(args.bundle)
+        engine = Engine.load(default_model.resolve(args.bundle))  # no --bundle: $T2MJAX_BUNDLE or t2mjax-small
     text_encoder = None
     if controller is not None and engine is None and args.bundle is not None:
         text_encoder = _text_encoder(args.bundle)
@@ -103,10 +109,12 @@ def run_eval(args):
                              bucket_limit=max(args.max_frames, max(case.frames for case in cases)), progress=progress)
     modes = list(dict.fromkeys(case.mode for case in cases))
     summary = report.summarise(result.records, result.variants, modes)
+    medians = report.medians(result.records, result.variants, modes)
     report.write_records(out / "records.jsonl", result.records)
-    (out / "summary.json").write_text(json.dumps({"summary": summary, "seconds": result.seconds}, indent=1) + "\n")
+    (out / "summary.json").write_text(json.dumps({"summary": summary, "median": medians, "seconds": result.seconds},
+                                                 indent=1) + "\n")
     text = report.markdown(summary, result.variants, modes, result.seconds, _header(args, dataset, cases, controller,
-                                                                                   engine))
+                                                                                   engine), medians)
     (out / "report.md").write_text(text, encoding="utf-8")
     if not args.no_plots:
         plots.write_plots(result.records, result.variants, out / "plots")
@@ -133,7 +141,8 @@ def add_eval_commands(subparsers):
                         help="a controller component directory (e.g. RUN/controller from `t2mjax train controller`); "
                              "needed by controller and naive")
     parser.add_argument("--bundle", type=argtypes.existing_dir,
-                        help="a bundle: the engine system's model set, and the CLIP text tower for a controller "
+                        help="a bundle: the engine system's model set (default: $T2MJAX_BUNDLE, else t2mjax-small), "
+                             "and the CLIP text tower for a controller "
                              "trained on CLIP caption features")
     parser.add_argument("--modes", type=_name_list(MODE_NAMES, "mode"), default=list(MODE_NAMES),
                         help=f"comma-separated, from {','.join(MODE_NAMES)}, or all (default all)")
@@ -142,6 +151,9 @@ def add_eval_commands(subparsers):
     parser.add_argument("--max-frames", type=argtypes.positive_int, default=300,
                         help="case length cap; longer clips give a seeded window (default 300)")
     parser.add_argument("--split", choices=SPLITS, default="all", help="dataset split to draw from (default all)")
+    parser.add_argument("--only-clips", type=_clip_list, default=None, metavar="ID[,ID]",
+                        help="draw cases from these clips only (ids or their last part, e.g. a controller run's "
+                             "--held-out clips)")
     parser.add_argument("--cases", type=argtypes.existing_dir,
                         help="evaluate the cases in this folder (cases.json + Kimodo case folders) instead of "
                              "drawing new ones")
