@@ -10,8 +10,8 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 DATA=${DATA:-runs/data/shared}
 OUT=${OUT:-runs/body-rerun}
-VQ_STEPS=${VQ_STEPS:-683}   # what the measured VQ run reached in 9.5 minutes
-GPT_STEPS=${GPT_STEPS:-460}  # the measured GPT run: 354 steps in 10 minutes, resumed to 460
+VQ_STEPS=${VQ_STEPS:-3134}  # what the measured VQ run reached in 10 minutes
+GPT_STEPS=${GPT_STEPS:-1205}  # what the measured GPT run reached in 10 minutes
 step() { echo "== $*"; }
 timed() { local start=$SECONDS; "$@"; echo "   ($((SECONDS - start)) s)"; }
 

@@ -1,6 +1,8 @@
+import gc
 import os
 import pathlib
 
+import jax
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -38,3 +40,12 @@ def single_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_code():
+    """Drop jax's compiled executables after each test module: the suite compiles thousands of programs, and
+    keeping them all in one process grew it past 8 GB (and once crashed XLA's compiler)."""
+    yield
+    jax.clear_caches()
+    gc.collect()
