@@ -3,7 +3,7 @@
     python -m train.text_table --gpt RUN/gpt --out RUN/text [--force]
 
 Axis letters: N table captions, C caption feature width.
-The captions are the ones the GPT component records in meta["caption_features"] (train/caption_features.py);
+The captions are the ones the GPT component records in meta["caption_features"] (t2mjax/caption_features.py);
 the width is its clip_dim, so each row is exactly the feature the GPT saw for that caption in training.
 """
 
