@@ -10,7 +10,7 @@ from t2mjax import buckets, clip, tokenizer
 # New captions are encoded in chunks of this many rows, always padded to it and grouped by their own context
 # bucket: a caption's feature is then the same bits whatever captions it was encoded with (row results of a
 # fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its batch mates.
-CHUNK = 16
+CHUNK = 1
 
 
 class CaptionEncoder:
