@@ -11,3 +11,6 @@ PY=${PYTHON:-python3}
 # OpenAI's tokenizer is the test oracle for ours. Its package asks for torchvision, whose PyPI build breaks
 # the CPU torch here, and it only needs ftfy and regex for the tokenizer: install it without dependencies.
 .venv/bin/python -m pip install -q --no-deps "clip-anytorch==2.6.0"
+# jax2onnx (t2mjax export --format onnx) declares orbax-checkpoint < 0.11.37 and tools the exporter never imports;
+# what it does use (jax, flax, onnx, onnx-ir, onnxruntime) the line above installed.
+.venv/bin/python -m pip install -q --no-deps -c constraints.txt "jax2onnx==0.17.1"
