@@ -185,8 +185,10 @@ def test_mirrored_copies_and_bones_stats(copied, tmp_path):
     np.testing.assert_allclose(stats["Std"], train.std(0)[stats["ActiveDims"]], atol=1e-5, rtol=1e-5)
     inactive = np.setdiff1d(np.arange(369), stats["ActiveDims"])
     np.testing.assert_allclose(stats["ConstFill"], train.mean(0)[inactive], atol=1e-5, rtol=1e-5)
-    chosen_by_std = [d for d in stats["ActiveDims"] if d not in (0, 2)]  # root x, z are active regardless
-    assert train.std(0)[inactive].max() <= train.std(0)[chosen_by_std].min() + 1e-6
+    velocities = np.arange(369)[motion.VELOCITIES]
+    assert set(inactive.tolist()) <= set(velocities.tolist())  # only joint velocities go inactive
+    active_velocities = np.intersect1d(stats["ActiveDims"], velocities)
+    assert train.std(0)[inactive].max() <= train.std(0)[active_velocities].min() + 1e-6  # the quietest ones
 
 
 def test_cli_build_and_info(copied, tmp_path, capsys):

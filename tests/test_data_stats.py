@@ -26,7 +26,8 @@ def test_bones_stats_layout_and_rule():
     clips = _clips(rng)
     for clip in clips:
         clip[:, 0] = 0.25 + 1e-5 * rng.normal(size=len(clip))  # root x all but still: active regardless
-        clip[:, 100:160] *= 1e-3  # 60 quiet dims: 59 become inactive
+        clip[:, 100:160] *= 1e-3  # 60 quiet rotation dims: active, only velocities go
+        clip[:, 300:320] *= 1e-2  # 20 quiet velocity dims: inactive, with the 39 next quietest velocities
     values, frames = stats.bones_stats(clips)
     everything = np.concatenate(clips).astype(np.float64)
     std = everything.std(0)
@@ -34,12 +35,24 @@ def test_bones_stats_layout_and_rule():
     assert active.dtype == np.int64 and active.shape == (310,) and np.all(np.diff(active) > 0)
     inactive = np.setdiff1d(np.arange(369), active)
     assert 0 in active and 2 in active and inactive.shape == (59,)
-    expected_inactive = np.sort(np.argsort(std[np.arange(369) != 0])[:59] + 1)  # smallest std, root x excepted
+    velocities = np.arange(275, 365)
+    expected_inactive = np.sort(velocities[np.argsort(std[velocities], kind="stable")[:59]])  # the quietest 59
     np.testing.assert_array_equal(inactive, expected_inactive)
+    assert set(range(300, 320)) <= set(inactive.tolist()) and not set(range(100, 160)) & set(inactive.tolist())
     np.testing.assert_allclose(values["Mean"], everything.mean(0)[active], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(values["Std"], std[active], rtol=1e-5)
     np.testing.assert_allclose(values["ConstFill"], everything.mean(0)[inactive], rtol=1e-5, atol=1e-7)
     assert frames == len(everything)
+
+
+def test_a_constant_dim_goes_inactive_before_the_velocities():
+    clips = _clips(np.random.default_rng(4))
+    for clip in clips:
+        clip[:, 1] = 0.95  # a pelvis that never changes height (a synthetic walker)
+    values, _ = stats.bones_stats(clips)
+    inactive = np.setdiff1d(np.arange(369), values["ActiveDims"])
+    assert 1 in inactive and set(inactive.tolist()) - {1} <= set(range(275, 365)) and inactive.size == 59
+    np.testing.assert_allclose(values["ConstFill"][0], 0.95, rtol=1e-6)  # exact: nothing lost
 
 
 def test_constant_root_x_cannot_be_a_divisor():

@@ -183,7 +183,7 @@ def _write_stats(out, kind, clips, plan, notes):
     if kind == records.SOMA369:
         values, frames = stats.bones_stats(arrays)
         notes.append(f"stats: bones_stats from {len(train)} train clips ({frames} frames), {stats.NUM_ACTIVE} active "
-                     f"dims by largest std")
+                     f"dims (all but the quietest joint velocities)")
     elif shipped is not None:
         values = {"Mean": shipped[0], "Std": shipped[1]}
         notes.append("stats: Mean/Std copied from the HumanML3D tree")

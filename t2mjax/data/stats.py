@@ -2,10 +2,10 @@
 
 Axis letters: T frames, C feature width.
 Moments are accumulated clip by clip in float64 (Chan et al.'s pairwise update). Active dims, a choice the
-published files do not document: the NUM_ACTIVE dims with the largest standard deviation (root x and z
-always among them, as the root mode is read off their Std). Replacing a dim by a constant costs at best
-its standard deviation (RMS, in the dim's own units), so these are the dims whose ConstFill (their mean)
-loses least. docs/DATA.md says more.
+published files do not document: every dim but 59, which are the dims that do not vary and then the
+quietest joint velocities (smallest std). The velocities are forward differences of the positions and the
+recompose recomputes them from the placed joints, so a constant there (ConstFill, the mean) loses nothing the
+output reads. docs/DATA.md says more.
 """
 
 import numpy as np
@@ -13,7 +13,7 @@ import numpy as np
 from t2mjax import motion
 
 NUM_ACTIVE = 310
-REQUIRED_ACTIVE = (0, 2)  # root x, z: detect_root_mode reads them
+REQUIRED_ACTIVE = (0, 2)  # root x, z: detect_root_mode reads their Std
 MIN_STD = 1e-6  # an active dim must vary: Std is a divisor
 
 
@@ -37,16 +37,23 @@ def moments(feature_arrays):
 
 
 def choose_active_dims(std, num_active=NUM_ACTIVE):
-    """Ascending indices of the num_active dims with the largest std (ties: lower index), REQUIRED_ACTIVE in."""
+    """Ascending indices into 369 of the num_active active dims. Inactive first: the dims that do not vary
+    (std <= MIN_STD: their ConstFill is exact), then the joint velocities with the smallest std (ties: lower
+    index) until 369 - num_active are inactive."""
     std = np.asarray(std, np.float64)
-    ranked = [int(d) for d in np.argsort(-std, kind="stable")]
-    chosen = list(REQUIRED_ACTIVE) + [d for d in ranked if d not in REQUIRED_ACTIVE][:num_active - len(REQUIRED_ACTIVE)]
-    active = np.sort(np.array(chosen, np.int64))
-    flat = active[std[active] <= MIN_STD]
-    if flat.size:
+    frame_dims = np.arange(motion.NUM_FEATURES)
+    flat = frame_dims[std <= MIN_STD]
+    if flat.size > motion.NUM_FEATURES - num_active or np.isin(REQUIRED_ACTIVE, flat).any():
         raise ValueError(f"stats: only {int(np.sum(std > MIN_STD))} dims vary (std > {MIN_STD}) in this dataset; "
-                         f"{num_active} active dims need std > {MIN_STD}, dims {flat[:10].tolist()} do not")
-    return active
+                         f"{num_active} active dims, root x and z among them, need std > {MIN_STD}; dims "
+                         f"{flat[:10].tolist()} do not")
+    velocities = np.setdiff1d(frame_dims[motion.VELOCITIES], flat)
+    quietest = velocities[np.argsort(std[velocities], kind="stable")]
+    inactive = np.concatenate([flat, quietest[:motion.NUM_FEATURES - num_active - flat.size]])
+    if inactive.size != motion.NUM_FEATURES - num_active:
+        raise ValueError(f"num_active: {num_active} needs {motion.NUM_FEATURES - num_active} inactive dims; only "
+                         f"{inactive.size} are constant or joint velocities")
+    return np.setdiff1d(frame_dims, inactive).astype(np.int64)
 
 
 def bones_stats(feature_arrays, num_active=NUM_ACTIVE):
