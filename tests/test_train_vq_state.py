@@ -9,7 +9,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from t2mjax import motion, vq
+from t2mjax import motion, skeleton, vq
 from tests.conftest import CLIP_NAMES
 from tests.numpy_init import random_variables
 from train import optim, steps, vq_eval, vq_objective
@@ -55,6 +55,26 @@ def test_eval_decodes_to_the_clip_joints_and_measures_cm(examples_dir):
     assert int(metrics["codes_used"]) == int((counts > 0).sum()) > 1
     with pytest.raises(ValueError, match="BodyLayout.const_fill"):
         vq_eval.BodyLayout(mean, std, active, features[0, :10])
+
+
+def test_aligned_mpjpe_ignores_root_drift_and_bone_error_sees_stretched_bones(examples_dir):
+    _, joints = _clip_features(examples_dir)
+    drift = np.cumsum(np.full((len(joints), 1, 3), 0.01), axis=0)  # 1 cm per frame on each axis, every joint
+    drifted = joints + drift
+    assert float(vq_eval.mpjpe_cm(jnp.asarray(drifted), jnp.asarray(joints))) > 50.0
+    np.testing.assert_allclose(float(vq_eval.aligned_mpjpe_cm(jnp.asarray(drifted), jnp.asarray(joints))), 0.0,
+                               atol=1e-4)
+    assert float(vq_eval.bone_error_cm(jnp.asarray(drifted), jnp.asarray(joints))) < 1e-4
+    jaw = skeleton.JOINT_INDEX["Jaw"]  # a leaf: moving it changes one bone (head -> jaw)
+    assert jaw not in skeleton.PARENTS
+    raised = joints.copy()
+    raised[:, jaw, 1] += 0.03
+    head = raised[:, skeleton.PARENTS[jaw]]
+    stretch = np.linalg.norm(raised[:, jaw] - head, axis=-1) - np.linalg.norm(joints[:, jaw] - head, axis=-1)
+    np.testing.assert_allclose(float(vq_eval.aligned_mpjpe_cm(jnp.asarray(raised), jnp.asarray(joints))),
+                               3.0 / motion.J, rtol=1e-4)
+    np.testing.assert_allclose(float(vq_eval.bone_error_cm(jnp.asarray(raised), jnp.asarray(joints))),
+                               100 * np.abs(stretch).mean() / (motion.J - 1), rtol=1e-4)
 
 
 def test_state_saves_and_restores_with_orbax_and_resumes_identically(tmp_path):

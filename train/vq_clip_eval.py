@@ -40,7 +40,8 @@ def inference_variables(state):
 
 
 def evaluate(eval_step, encode, state, cfg, clips):
-    """{frames, clips, recon, position, commit, mpjpe_cm (when the step has a layout), perplexity, codes_used}."""
+    """{frames, clips, recon, position, commit, mpjpe_cm, aligned_mpjpe_cm, bone_error_cm (when the step has a
+    layout), perplexity, codes_used}."""
     if not clips:
         return {}
     sums, frames, ids = {}, 0, []
@@ -48,7 +49,7 @@ def evaluate(eval_step, encode, state, cfg, clips):
     for _, x_BTC in clips:
         metrics = jax.device_get(eval_step(state, {"features": x_BTC}))
         weight = x_BTC.shape[1]
-        for name in ("recon", "position", "commit", "mpjpe_cm"):
+        for name in ("recon", "position", "commit", "mpjpe_cm", "aligned_mpjpe_cm", "bone_error_cm"):
             if name in metrics:
                 sums[name] = sums.get(name, 0.0) + weight * float(metrics[name])
         frames += weight

@@ -1,4 +1,5 @@
-"""Held-out VQ-VAE metrics: reconstruction MPJPE in cm on decoded joints, and codebook perplexity.
+"""Held-out VQ-VAE metrics: reconstruction MPJPE in cm on decoded joints (global, and root-aligned as MoMask's
+reconstruction MPJPE is), the decoded bones' length error, and codebook perplexity.
 
 Axis letters: B batch, T frames, C input width, J joints (30).
 
@@ -16,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import motion, vq, vq_quantizer
+from t2mjax import motion, skeleton, vq, vq_quantizer
 from train import vq_objective
 
 
@@ -76,8 +77,23 @@ def mpjpe_cm(pred_joints, true_joints):
     return 100.0 * jnp.mean(jnp.linalg.norm(pred_joints - true_joints, axis=-1))
 
 
+def aligned_mpjpe_cm(pred_joints, true_joints):
+    """MPJPE in cm after each frame's root joint is moved to the origin on both sides: the field's
+    reconstruction MPJPE (MoMask aligns by the pelvis per pose), blind to drift of the integrated root."""
+    return mpjpe_cm(pred_joints - pred_joints[..., :1, :], true_joints - true_joints[..., :1, :])
+
+
+def bone_error_cm(pred_joints, true_joints):
+    """Mean |bone length - the true clip's| over frames and bones (child -> parent), in cm."""
+    children = np.array([j for j, parent in enumerate(skeleton.PARENTS) if parent >= 0])
+    parents = np.array([skeleton.PARENTS[j] for j in children])
+    length = lambda joints: jnp.linalg.norm(joints[..., children, :] - joints[..., parents, :], axis=-1)  # noqa: E731
+    return 100.0 * jnp.mean(jnp.abs(length(pred_joints) - length(true_joints)))
+
+
 def eval_metrics(variables, cfg, objective, x_BTC, layout=None):
-    """{recon, position, commit, perplexity, codes_used[, mpjpe_cm]} of a held-out batch (no state change)."""
+    """{recon, position, commit, perplexity, codes_used[, mpjpe_cm, aligned_mpjpe_cm, bone_error_cm]} of a
+    held-out batch (no state change)."""
     vq_objective.check_motion(x_BTC, cfg)
     if layout is not None and layout.width != cfg.input_width:
         raise ValueError(f"layout: stats are {layout.width} wide, the VQ input is {cfg.input_width}")
@@ -92,7 +108,10 @@ def eval_metrics(variables, cfg, objective, x_BTC, layout=None):
         "codes_used": jnp.sum(counts > 0).astype(jnp.int32),
     }
     if layout is not None:
-        metrics["mpjpe_cm"] = mpjpe_cm(layout.joints(out.features_BTC), layout.joints(x_BTC))
+        pred, true = layout.joints(out.features_BTC), layout.joints(x_BTC)
+        metrics["mpjpe_cm"] = mpjpe_cm(pred, true)
+        metrics["aligned_mpjpe_cm"] = aligned_mpjpe_cm(pred, true)
+        metrics["bone_error_cm"] = bone_error_cm(pred, true)
     return metrics
 
 
