@@ -10,8 +10,8 @@ cd "$(dirname "$0")/.."
 PY=.venv/bin/python
 DATA=${DATA:-runs/data/shared}
 OUT=${OUT:-runs/body-rerun}
-VQ_STEPS=${VQ_STEPS:-3134}  # what the measured VQ run reached in 10 minutes
-GPT_STEPS=${GPT_STEPS:-1205}  # what the measured GPT run reached in 10 minutes
+VQ_STEPS=${VQ_STEPS:-3790}  # what the measured VQ run reached in 10 minutes
+GPT_STEPS=${GPT_STEPS:-1872}  # what the measured GPT run reached in 10 minutes
 step() { echo "== $*"; }
 timed() { local start=$SECONDS; "$@"; echo "   ($((SECONDS - start)) s)"; }
 
