@@ -21,6 +21,9 @@ MAX_CORRECTION = 0.50  # m: no foot is moved further than this by its pin (longe
 MAX_PELVIS_DROP = 0.05  # m: the most the pelvis is lowered to bring a pinned ankle within reach
 MOVED = 1e-4  # m: a frame counts as corrected when some joint moved more than this
 REACH_TOLERANCE = 1e-3  # m: an ankle short of its target by more than this after the solve is "out of reach"
+# A foot joint this high is in the air whatever its contact channel says: the label rule's height
+# (motion.CONTACT_HEIGHT) plus a margin, so that labels made by the rule itself are never dropped.
+AIRBORNE_HEIGHT = motion.CONTACT_HEIGHT + 0.02  # m
 PIN_CHOICES = ("mean", "start")
 
 # The legs are the skeleton's last 8 joints, hip-knee-ankle-toe per leg, in the contact channels' order:
@@ -36,6 +39,7 @@ class CleanupReport(NamedTuple):
     """Per clip [...]: what the cleanup did and where its rule could not hold (arrays; they pass through jit)."""
 
     frames_corrected: jnp.ndarray  # int32: valid frames where some joint moved more than MOVED
+    contacts_dropped: jnp.ndarray  # int32: (frame, channel) pairs in contact with the foot joint in the air
     max_foot_correction_m: jnp.ndarray  # largest displacement of a foot joint (m)
     max_pelvis_drop_m: jnp.ndarray  # largest pelvis lowering (m)
     no_contacts: jnp.ndarray  # bool: no contact predicted on any valid frame, nothing pinned
@@ -127,7 +131,8 @@ def _check_inputs(features, contacts, valid_len, pin, blend_frames):
 
 def _single_frame_report(lead, dtype):
     zero, no = jnp.zeros(lead, dtype), jnp.zeros(lead, bool)
-    return CleanupReport(jnp.zeros(lead, jnp.int32), zero, zero, no, no, no, no, jnp.ones(lead, bool))
+    none = jnp.zeros(lead, jnp.int32)
+    return CleanupReport(none, none, zero, zero, no, no, no, no, jnp.ones(lead, bool))
 
 
 def cleanup(features, contacts=None, valid_len=None, *, pin="mean", blend_frames=BLEND_FRAMES, fps=30.0):
@@ -138,7 +143,8 @@ def cleanup(features, contacts=None, valid_len=None, *, pin="mean", blend_frames
     as copies of the last valid frame, as warp.recompose leaves them. pin: "mean" (each span's mean foot
     position, the default) or "start" (where the span starts). Only the legs (rotations of hip, knee, ankle
     and toe joints, their positions), the pelvis height and the velocities change; root x, z, heading and
-    contacts are returned as they came.
+    contacts are returned as they came, except that a contact on a frame where its foot joint is above
+    AIRBORNE_HEIGHT is dropped (set to 0): a foot in the air is not pinned, and the output says so.
     """
     features, contact_TC, valid_len = _check_inputs(features, contacts, valid_len, pin, blend_frames)
     lead, frames, dtype = features.shape[:-2], features.shape[-2], features.dtype
@@ -151,6 +157,9 @@ def cleanup(features, contacts=None, valid_len=None, *, pin="mean", blend_frames
     joints = motion.features_to_joints(features)
     legs = joints[..., _LEGS, :].reshape(lead + (frames, 2, 4, 3))  # [..., T, L, (hip, knee, ankle, toe), 3]
     feet = legs[..., 2:, :].reshape(lead + (frames, 4, 3))  # the contact channels' joints, in their order
+    predicted_TC = contact_TC
+    airborne_TC = predicted_TC & (feet[..., 1] >= AIRBORNE_HEIGHT)
+    contact_TC = predicted_TC & ~airborne_TC
     speed = leg_ik.norm(_valid_velocity(feet, valid_len, fps))
     correction, weight, capped = _pin_corrections(
         jnp.moveaxis(feet, -2, -3), jnp.moveaxis(speed, -1, -2), jnp.moveaxis(contact_TC, -1, -2),
@@ -195,7 +204,7 @@ def cleanup(features, contacts=None, valid_len=None, *, pin="mean", blend_frames
         features[..., motion.LOCAL_POSITIONS] + flat(moved),
         flat(rot6d),
         features[..., motion.VELOCITIES] + flat(velocity_change),
-        features[..., motion.CONTACTS],
+        jnp.where(airborne_TC, jnp.zeros((), dtype), features[..., motion.CONTACTS]),
     ], axis=-1)
     last_valid = jnp.take_along_axis(out, (valid_len - 1)[..., None, None], axis=-2)
     out = jnp.where(valid_T[..., None], out, last_valid)
@@ -206,9 +215,10 @@ def cleanup(features, contacts=None, valid_len=None, *, pin="mean", blend_frames
     in_contact_everywhere = jnp.all(contact_TC | ~valid_T[..., None], axis=-2)
     report = CleanupReport(
         frames_corrected=jnp.sum(any_moved & valid_T, axis=-1).astype(jnp.int32),
+        contacts_dropped=jnp.sum(airborne_TC, axis=(-2, -1)).astype(jnp.int32),
         max_foot_correction_m=jnp.max(jnp.where(valid_T[..., None, None], foot_moved, 0.0), axis=(-3, -2, -1)),
         max_pelvis_drop_m=jnp.max(jnp.where(valid_T, drop, 0.0), axis=-1),
-        no_contacts=~jnp.any(contact_TC, axis=(-2, -1)),
+        no_contacts=~jnp.any(predicted_TC, axis=(-2, -1)),
         all_frames_in_contact=jnp.any(in_contact_everywhere, axis=-1) & (valid_len >= 2),
         out_of_reach=jnp.any((shortfall > REACH_TOLERANCE) & valid_T[..., None], axis=(-2, -1)),
         correction_capped=capped,
@@ -240,5 +250,8 @@ def report_messages(report):
     messages = [f"foot cleanup: {int(fields['frames_corrected'])} frames corrected, largest foot correction "
                 f"{float(fields['max_foot_correction_m']) * 100:.1f} cm, pelvis lowered by at most "
                 f"{float(fields['max_pelvis_drop_m']) * 100:.1f} cm"]
+    if int(fields["contacts_dropped"]):
+        messages.append(f"foot cleanup: {int(fields['contacts_dropped'])} foot contacts dropped (frame x channel): "
+                        f"the foot joint was {AIRBORNE_HEIGHT * 100:.0f} cm or more above the ground")
     messages += [text for name, text in _MESSAGES.items() if bool(fields[name])]
     return messages

@@ -86,6 +86,24 @@ def test_clips_that_do_not_skate_come_back_unchanged(batch):
         assert float(batch["report"].max_foot_correction_m[row]) < 1e-4
 
 
+def test_contacts_of_feet_in_the_air_are_dropped_and_not_pinned(batch):
+    row = WALKING
+    features = batch["features"][row].copy()
+    feet = _joints(features)[:, list(skeleton.FOOT_JOINTS)]
+    airborne = feet[..., 1] >= cleanup.AIRBORNE_HEIGHT
+    assert airborne.sum() > 20  # the walk lifts its feet
+    features[:, motion.CONTACTS] = np.where(airborne, 1.0, features[:, motion.CONTACTS])  # swing feet "planted"
+    out, report = run_cleanup(jnp.asarray(features[None]))
+    out = np.asarray(out[0])
+    np.testing.assert_array_equal(out[:, motion.CONTACTS], np.where(airborne, 0.0, features[:, motion.CONTACTS]))
+    assert int(report.contacts_dropped[0]) == int(airborne.sum())
+    # What is left is the clip's own contacts, which obey the label rule: nothing to pin, nothing moves.
+    np.testing.assert_allclose(_joints(out), _joints(features), atol=1e-4)
+    messages = cleanup.report_messages(jax.tree.map(lambda x: np.asarray(x)[0], report))
+    assert any("contacts dropped" in text for text in messages[1:]), messages
+    assert all(int(batch["report"].contacts_dropped[clip]) == 0 for clip in batch["clips"])  # rule-made labels
+
+
 # ---------------------------------------------------------------- skate removed
 
 
