@@ -56,14 +56,15 @@ def test_an_interrupted_batch_resumes_without_redoing_or_losing_work(tiny_bundle
     jobs = write_jobs(tmp_path / "jobs.jsonl")
     out = tmp_path / "out"
     first = batch(jobs, tiny_bundle["bundle"], out)
-    while len(finished(out)) < 40 and first.poll() is None:
-        time.sleep(0.2)
+    # Interrupt once the first batch of 8 is written: once compiled, the rest takes about 3 s on this CPU.
+    while len(finished(out)) < 8 and first.poll() is None:
+        time.sleep(0.01)
     first.send_signal(signal.SIGINT)
     _, err = first.communicate(timeout=300)
     assert first.returncode == 130, err[-3000:]
     assert "interrupted: rerun to resume" in err
     done_before = {name: (out / name).stat().st_mtime_ns for name in finished(out)}
-    assert 40 <= len(done_before) < JOBS - BAD
+    assert 8 <= len(done_before) < JOBS - BAD
     assert not list(out.glob(".*partial*"))
 
     second = batch(jobs, tiny_bundle["bundle"], out)
