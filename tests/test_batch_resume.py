@@ -1,4 +1,4 @@
-"""`t2mjax batch` never loses work: 200 jobs, 10 of them bad, interrupted by SIGINT, rerun to completion. The 190
+"""`t2mjax batch` never loses work: 1000 jobs, 10 of them bad, interrupted by SIGINT, rerun to completion. The 990
 clips equal a clean run's, the 10 failures are named, and nothing finished is redone."""
 
 import json
@@ -12,7 +12,7 @@ import numpy as np
 
 from tests.conftest import REPO
 
-JOBS, BAD = 200, 10
+JOBS, BAD = 1000, 10  # once compiled, the tiny bundle writes about 400 clips/s: enough left to interrupt
 
 
 def write_jobs(path):
@@ -56,15 +56,14 @@ def test_an_interrupted_batch_resumes_without_redoing_or_losing_work(tiny_bundle
     jobs = write_jobs(tmp_path / "jobs.jsonl")
     out = tmp_path / "out"
     first = batch(jobs, tiny_bundle["bundle"], out)
-    # Interrupt once the first batch of 8 is written: once compiled, the rest takes about 3 s on this CPU.
-    while len(finished(out)) < 8 and first.poll() is None:
-        time.sleep(0.01)
+    while len(finished(out)) < 40 and first.poll() is None:
+        time.sleep(0.02)
     first.send_signal(signal.SIGINT)
     _, err = first.communicate(timeout=300)
     assert first.returncode == 130, err[-3000:]
     assert "interrupted: rerun to resume" in err
     done_before = {name: (out / name).stat().st_mtime_ns for name in finished(out)}
-    assert 8 <= len(done_before) < JOBS - BAD
+    assert 40 <= len(done_before) < JOBS - BAD
     assert not list(out.glob(".*partial*"))
 
     second = batch(jobs, tiny_bundle["bundle"], out)
