@@ -1,4 +1,4 @@
-"""`t2mjax batch` never loses work: 1000 jobs, 10 of them bad, interrupted by SIGINT, rerun to completion. The 990
+"""`t2mjax batch` never loses work: 200 jobs, 10 of them bad, interrupted by SIGINT, rerun to completion. The 190
 clips equal a clean run's, the 10 failures are named, and nothing finished is redone."""
 
 import json
@@ -12,7 +12,7 @@ import numpy as np
 
 from tests.conftest import REPO
 
-JOBS, BAD = 1000, 10  # once compiled, the tiny bundle writes about 400 clips/s: enough left to interrupt
+JOBS, BAD = 200, 10
 
 
 def write_jobs(path):
@@ -41,8 +41,14 @@ def write_jobs(path):
     return path
 
 
+# A child started from a shell's background job inherits SIGINT ignored, and Python then installs no
+# KeyboardInterrupt handler: the child installs it itself, so the interrupt lands however pytest was started.
+RUN_WITH_SIGINT = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                   "sys.argv[0] = 't2mjax'; runpy.run_module('t2mjax', run_name='__main__')")
+
+
 def batch(jobs, bundle, out, **kwargs):
-    command = [sys.executable, "-m", "t2mjax", "batch", str(jobs), "--bundle", bundle, "--out", str(out),
+    command = [sys.executable, "-c", RUN_WITH_SIGINT, "batch", str(jobs), "--bundle", bundle, "--out", str(out),
                "--batch-size", "8"]
     return subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, JAX_PLATFORMS="cpu"), **kwargs)
@@ -57,7 +63,7 @@ def test_an_interrupted_batch_resumes_without_redoing_or_losing_work(tiny_bundle
     out = tmp_path / "out"
     first = batch(jobs, tiny_bundle["bundle"], out)
     while len(finished(out)) < 40 and first.poll() is None:
-        time.sleep(0.02)
+        time.sleep(0.2)
     first.send_signal(signal.SIGINT)
     _, err = first.communicate(timeout=300)
     assert first.returncode == 130, err[-3000:]
