@@ -6,7 +6,7 @@ Axis letters: B batch, N tokens, T frames, J joints.
 For each training caption the GPT recorded (meta["caption_features"], kind "seeded") and each seed: gpt.sample
 with its published sampler defaults, vq decode, de-normalise with the stats the VQ was trained with (RUN/stats
 beside the component), motion.features_to_joints (train/vq_eval.BodyLayout.joints). The figure is the mean over
-frames and bones of |bone length - the rest skeleton's| in cm (skeleton: somaskel30_rest_joints.npy, PARENTS).
+frames and bones of |bone length - the rest skeleton's| in cm (somaskel30_rest_joints.npy, skeleton.bone_lengths).
 """
 
 import argparse
@@ -17,18 +17,10 @@ import sys
 import jax
 import numpy as np
 
-from t2mjax import assemble, captions, components, gpt, vq
-from t2mjax.skeleton import PARENTS
+from t2mjax import assemble, captions, components, gpt, skeleton, vq
 from train import vq_eval
 
 REST = os.path.join(os.path.dirname(__file__), "..", "t2mjax", "assets", "somaskel30_rest_joints.npy")
-
-
-def bone_lengths(joints_TJ3):
-    """[T, J - 1] lengths of the bones child j -> PARENTS[j] (the root has no bone)."""
-    children = [j for j, parent in enumerate(PARENTS) if parent >= 0]
-    parents = [PARENTS[j] for j in children]
-    return np.linalg.norm(joints_TJ3[..., children, :] - joints_TJ3[..., parents, :], axis=-1)
 
 
 def measure(vq_dir, gpt_dir, seeds=4):
@@ -39,7 +31,7 @@ def measure(vq_dir, gpt_dir, seeds=4):
     stats = assemble.read_stats(os.path.join(os.path.dirname(os.path.abspath(vq_dir)), "stats"))
     layout = vq_eval.BodyLayout.from_stats(stats)
     rest_J3 = np.load(REST)
-    rest = bone_lengths(rest_J3[None])[0]
+    rest = skeleton.bone_lengths(rest_J3)
     texts = list(spec["captions"])
     cond_BC = np.stack([captions.seeded_feature(text, gpt_c.config.clip_dim) for text in texts])
     vq_vars = vq.inference_variables(vq_c.variables)
@@ -54,7 +46,7 @@ def measure(vq_dir, gpt_dir, seeds=4):
                 continue
             x_1TC = vq.decode(vq_vars, vq_c.config, ids_BN[b:b + 1, :n])
             joints_TJ3 = np.asarray(layout.joints(x_1TC))[0]
-            error_TB = np.abs(bone_lengths(joints_TJ3) - rest[None])
+            error_TB = np.abs(skeleton.bone_lengths(joints_TJ3) - rest[None])
             rows.append({"caption": text, "seed": seed, "tokens": n, "frames": int(joints_TJ3.shape[0]),
                          "bone_error_cm": float(100 * error_TB.mean()),
                          "bone_error_max_cm": float(100 * error_TB.max())})

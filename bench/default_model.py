@@ -40,8 +40,7 @@ def bone_error_cm(joints_TJ3, valid_len):
     """Mean |bone length - rest bone length| (cm) over the 29 bones and the first valid_len frames."""
     rest_B = np.linalg.norm(skeleton.bone_offsets(np.load(REST))[1:], axis=-1)
     joints_TJ3 = np.asarray(joints_TJ3, np.float64)[:valid_len]
-    lengths_TB = np.linalg.norm(joints_TJ3[:, 1:] - joints_TJ3[:, list(skeleton.PARENTS[1:])], axis=-1)
-    return float(100.0 * np.mean(np.abs(lengths_TB - rest_B)))
+    return float(100.0 * np.mean(np.abs(skeleton.bone_lengths(joints_TJ3) - rest_B)))
 
 
 def _score(features_T, valid_len, waypoints, T, max_waypoints, gt_features_T=None):

@@ -4,7 +4,7 @@
 
 Each clip is cropped to a multiple of 4 frames and reconstructed in one pass, as train/vq.py evaluates
 (train/vq_clip_eval.py); the stats are the run's (RUN/stats beside the component), the root mode and the
-held-out split are the component's meta. Figures per clip: MPJPE on global joints (the integrated root
+held-out split are the component's meta (its clip ids). Figures per clip: MPJPE on global joints (the integrated root
 included), MPJPE root-aligned per frame (the field's reconstruction MPJPE, MoMask's `calculate_mpjpe`), the
 root joint's own error, and the decoded bones' length error against the clip's. Split figures are
 frame-weighted means.
@@ -19,21 +19,24 @@ import jax
 import numpy as np
 
 from t2mjax import assemble, components, vq
-from train import holdout, vq_clip_eval, vq_eval
+from t2mjax.data import store
+from train import vq_clip_eval, vq_eval
 
 METRICS = ("mpjpe_cm", "aligned_mpjpe_cm", "root_cm", "bone_error_cm")
-
-
-def _held_out_names(meta):
-    rule = meta.get("split", {}).get("rule", "")
-    return rule.split()[1].split(",") if rule.startswith("--held-out") else None
 
 
 def measure(vq_dir, dataset_dir):
     component = components.load(vq_dir, kind="vq")
     stats = assemble.read_stats(os.path.join(os.path.dirname(os.path.abspath(vq_dir)), "stats"))
     layout = vq_eval.BodyLayout.from_stats(stats)
-    dataset, _ = holdout.open_dataset(dataset_dir, _held_out_names(component.meta))
+    dataset = store.MotionDataset(dataset_dir)
+    split = component.meta.get("split")
+    if not split:
+        raise ValueError(f"vq: {vq_dir} records no meta['split']; it was not trained by `t2mjax train vq`")
+    position_of = {clip["id"]: position for position, clip in enumerate(dataset.clips)}
+    missing = [clip_id for name in ("train", "held_out") for clip_id in split[name] if clip_id not in position_of]
+    if missing:
+        raise ValueError(f"dataset: {dataset_dir} lacks clips the VQ's split names, e.g. {missing[:3]}")
     mode = component.meta.get("root_mode")
     cfg = component.config
     variables = vq.inference_variables(component.variables)
@@ -46,12 +49,12 @@ def measure(vq_dir, dataset_dir):
                 "root_cm": vq_eval.mpjpe_cm(pred[..., :1, :], true[..., :1, :]),
                 "bone_error_cm": vq_eval.bone_error_cm(pred, true)}
 
-    result = {"vq": os.path.abspath(vq_dir), "dataset": os.path.abspath(dataset_dir), "steps": component.meta.get("steps"),
-              "root_mode": mode, "splits": {}, "clips": []}
-    for name, split in (("train", holdout.TRAIN), ("held_out", holdout.HELD_OUT)):
+    result = {"vq": os.path.abspath(vq_dir), "dataset": os.path.abspath(dataset_dir),
+              "steps": component.meta.get("steps"), "root_mode": mode, "splits": {}, "clips": []}
+    for name in ("train", "held_out"):
         rows = []
-        for clip_id, x_1TC in vq_clip_eval.clip_inputs(dataset, dataset.positions(split), stats, mode,
-                                                       cfg.frames_per_token):
+        positions = [position_of[clip_id] for clip_id in split[name]]
+        for clip_id, x_1TC in vq_clip_eval.clip_inputs(dataset, positions, stats, mode, cfg.frames_per_token):
             row = {"clip": clip_id, "split": name, "frames": int(x_1TC.shape[1]),
                    **{key: float(value) for key, value in jax.device_get(scores(x_1TC)).items()}}
             rows.append(row)

@@ -25,6 +25,13 @@ FOOT_JOINTS = (JOINT_INDEX["LeftFoot"], JOINT_INDEX["LeftToeBase"], JOINT_INDEX[
 TOE_JOINTS = (JOINT_INDEX["LeftToeBase"], JOINT_INDEX["RightToeBase"])
 
 
+def bone_lengths(joints):
+    """[..., J - 1] lengths of the bones joint j -> PARENTS[j], j = 1..29, of joints [..., J, 3] (numpy or jax:
+    only indexing and arithmetic); the root, joint 0, is the only joint without a parent."""
+    bones = joints[..., 1:, :] - joints[..., list(PARENTS[1:]), :]
+    return (bones * bones).sum(axis=-1) ** 0.5
+
+
 def bone_offsets(rest_joints: np.ndarray) -> np.ndarray:
     """Rest-pose offset of every joint from its parent, [30, 3]; the root's offset is its rest position."""
     rest_joints = np.asarray(rest_joints, np.float32)

@@ -85,10 +85,7 @@ def aligned_mpjpe_cm(pred_joints, true_joints):
 
 def bone_error_cm(pred_joints, true_joints):
     """Mean |bone length - the true clip's| over frames and bones (child -> parent), in cm."""
-    children = np.array([j for j, parent in enumerate(skeleton.PARENTS) if parent >= 0])
-    parents = np.array([skeleton.PARENTS[j] for j in children])
-    length = lambda joints: jnp.linalg.norm(joints[..., children, :] - joints[..., parents, :], axis=-1)  # noqa: E731
-    return 100.0 * jnp.mean(jnp.abs(length(pred_joints) - length(true_joints)))
+    return 100.0 * jnp.mean(jnp.abs(skeleton.bone_lengths(pred_joints) - skeleton.bone_lengths(true_joints)))
 
 
 def eval_metrics(variables, cfg, objective, x_BTC, layout=None):
