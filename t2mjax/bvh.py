@@ -23,7 +23,6 @@ and write_bvh measures the difference and refuses above `tolerance_m` rather tha
 """
 
 import os
-import pathlib
 import tempfile
 
 import numpy as np
@@ -34,16 +33,10 @@ J = skeleton.NUM_JOINTS
 ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 UNIT_SCALE = {"m": 1.0, "cm": 100.0}
-REST_JOINTS_FILE = pathlib.Path(__file__).resolve().parent / "assets" / "somaskel30_rest_joints.npy"
 # A rotation further than this from orthonormal is a bug upstream, not something to decompose.
 ROTATION_TOLERANCE = 1e-3
 END_SITE_FRACTION = 0.5
 _AXES = {"X": 0, "Y": 1, "Z": 2}
-
-
-def default_rest_joints():
-    """The somaskel30 rest pose [30, 3] in metres, relative to the pelvis (shipped with the package)."""
-    return np.load(REST_JOINTS_FILE)
 
 
 def _children(parents):
@@ -113,7 +106,7 @@ def _validated_inputs(joints, global_rot_mats, fps, units, rest_joints):
         raise ValueError(f"fps: must be a finite number > 0, got {fps!r}")
     if units not in UNIT_SCALE:
         raise ValueError(f"units: must be one of {sorted(UNIT_SCALE)}, got {units!r}")
-    rest_joints = default_rest_joints() if rest_joints is None else rest_joints
+    rest_joints = skeleton.rest_joints() if rest_joints is None else rest_joints
     rest_joints = np.asarray(rest_joints, np.float64)
     if rest_joints.shape != (J, 3) or not np.isfinite(rest_joints).all():
         raise ValueError(f"rest_joints: expected finite values of shape ({J}, 3), got shape {rest_joints.shape}")

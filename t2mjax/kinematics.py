@@ -57,6 +57,26 @@ def joints_from_rotations(global_rot_mats, root_position, rest_joints):
     return root_position[..., None, :] + jnp.einsum("jb,...bc->...jc", chains, bones)
 
 
+def fit_bone_lengths(joints, rest_joints):
+    """Joints [..., J, 3] with every bone (joint minus parent) at the rest pose's length and its own direction,
+    the root where it was: the nearest pose on the skeleton that keeps every bone's direction. A bone shorter
+    than 1e-6 m has no direction and takes the rest pose's; gradients stay finite there."""
+    joints = jnp.asarray(joints)
+    if joints.shape[-2:] != (J, 3):
+        raise ValueError(f"joints: expected shape [..., {J}, 3], got {joints.shape}")
+    rest_joints = jnp.asarray(rest_joints, joints.dtype)
+    offsets = rest_joints[1:] - rest_joints[_PARENTS[1:]]
+    rest_lengths = jnp.sqrt(jnp.sum(offsets * offsets, axis=-1))
+    bones = joints[..., 1:, :] - joints[..., _PARENTS[1:], :]
+    squared = jnp.sum(bones * bones, axis=-1, keepdims=True)
+    has_direction = squared > 1e-12
+    # The inner where keeps the square root's gradient finite on the bones it does not use.
+    length = jnp.sqrt(jnp.where(has_direction, squared, 1.0))
+    fitted = jnp.where(has_direction, bones * (rest_lengths[:, None] / length), offsets)
+    chains = jnp.asarray(_BONE_CHAINS, joints.dtype)
+    return joints[..., :1, :] + jnp.einsum("jb,...bc->...jc", chains, fitted)
+
+
 def local_rotations(global_rot_mats):
     """Parent-relative rotations [..., J, 3, 3]: R_local[j] = R_global[parent]^T @ R_global[j]."""
     global_rot_mats = jnp.asarray(global_rot_mats)

@@ -17,10 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from t2mjax import angles, gpt, motion, sampling, vq, warp
+from t2mjax import angles, gpt, kinematics, motion, sampling, skeleton, vq, warp
 from t2mjax import controller as ctrl
 
 FOLLOW_UP_ROUNDS = 2
+_REST_JOINTS = skeleton.rest_joints()  # the skeleton every decoded body is put on
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,10 +144,20 @@ def decode_body(spec, weights, ids_BN, lengths_B):
     normalised_BFA = vq.decode_padded(weights.vq, spec.vq, ids_BN, lengths_B)
     active_BFA = motion.denormalise(normalised_BFA, weights.mean, weights.std)
     body_BF_ = motion.expand_active(active_BFA, np.asarray(spec.active_dims), weights.const_fill)
-    # to_absolute integrates deltas causally, so the frames past a row's end cannot reach its valid frames.
-    body_BF_ = motion.to_absolute(body_BF_, spec.root_mode)
     frames_B = lengths_B * spec.vq.frames_per_token
-    return hold_after(body_BF_, frames_B), frames_B
+    return finish_body(spec, body_BF_, frames_B), frames_B
+
+
+def finish_body(spec, decoded_BF_, frames_B):
+    """Decoded body [B, F, 369] (the bundle's root layout) -> the absolute root layout with every bone at the
+    skeleton's length (kinematics.fit_bone_lengths: the decoder's bones stretch from frame to frame, which a
+    planted foot cannot follow), frames past each row's end held."""
+    # to_absolute integrates deltas causally, so the frames past a row's end cannot reach its valid frames.
+    body_BF_ = motion.to_absolute(decoded_BF_, spec.root_mode)
+    local_BFJ3 = kinematics.fit_bone_lengths(motion.local_positions(body_BF_), _REST_JOINTS)
+    # Only the positions change: warp.place recomputes the velocities from the placed joints.
+    body_BF_ = body_BF_.at[..., motion.LOCAL_POSITIONS].set(local_BFJ3.reshape(local_BFJ3.shape[:-2] + (-1,)))
+    return hold_after(body_BF_, frames_B)
 
 
 def controller_paths(spec, weights, request, start_B2=None, start_heading_B=None):

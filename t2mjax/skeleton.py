@@ -4,6 +4,8 @@ Joint order and parents follow ../shared/docs/MOTION_FORMAT.md; everything that 
 imports it from here.
 """
 
+import pathlib
+
 import numpy as np
 
 JOINT_NAMES = (
@@ -23,6 +25,13 @@ RIGHT_HIP = JOINT_INDEX["RightLeg"]
 # Order of the four contact channels in dims 365:369.
 FOOT_JOINTS = (JOINT_INDEX["LeftFoot"], JOINT_INDEX["LeftToeBase"], JOINT_INDEX["RightFoot"], JOINT_INDEX["RightToeBase"])
 TOE_JOINTS = (JOINT_INDEX["LeftToeBase"], JOINT_INDEX["RightToeBase"])
+REST_JOINTS_FILE = pathlib.Path(__file__).resolve().parent / "assets" / "somaskel30_rest_joints.npy"
+
+
+def rest_joints():
+    """The somaskel30 rest pose [30, 3] in metres, relative to the pelvis (shipped with the package); every shared
+    clip has its bone lengths to 1e-6 m."""
+    return np.load(REST_JOINTS_FILE)
 
 
 def bone_lengths(joints):

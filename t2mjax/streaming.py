@@ -86,7 +86,7 @@ def _place(spec, frames, weights, body_BF_, frames_B, P_BT2, head_BT, delta_BT, 
     engine's pass decodes: 4 first_tokens in the first pass, 4 max_tokens after a follow-up round, so that
     the arc lengths sum alike): what pipeline._finish computes, plus both arc lengths."""
     del weights
-    body_BF_ = pipeline.hold_after(motion.to_absolute(body_BF_[:, :frames], spec.root_mode), frames_B)
+    body_BF_ = pipeline.finish_body(spec, body_BF_[:, :frames], frames_B)
     start_B = jnp.zeros(frames_B.shape, jnp.float32)
     features_BT_, valid_B, tau_BT = pipeline.place_on_path(spec, body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B,
                                                            start_B)

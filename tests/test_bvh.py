@@ -63,7 +63,7 @@ def parse_text(path):
 
 
 def test_packaged_rest_pose_is_the_shared_one():
-    np.testing.assert_array_equal(bvh.default_rest_joints(), np.load(EXAMPLES / "somaskel30_rest_joints.npy"))
+    np.testing.assert_array_equal(skeleton.rest_joints(), np.load(EXAMPLES / "somaskel30_rest_joints.npy"))
 
 
 @pytest.mark.parametrize("units,scale", [("m", 1.0), ("cm", 100.0)])

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from t2mjax import bvh, cli
+from t2mjax import bvh, cli, skeleton
 from t2mjax.data import build, records, store
 
 
@@ -89,7 +89,7 @@ def bad_tree(examples_dir, tmp_path_factory):
     expected["fast.bvh"] = records.WRONG_FPS
 
     bvh.write_bvh(root / "inches.bvh", joints * 39.37, rotations, tolerance_m=None,
-                  rest_joints=bvh.default_rest_joints() * 39.37)
+                  rest_joints=skeleton.rest_joints() * 39.37)
     (root / "inches.txt").write_text("a person walks\n")
     expected["inches.bvh"] = records.UNKNOWN_UNITS
 

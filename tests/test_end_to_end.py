@@ -11,7 +11,7 @@ import imageio.v2 as imageio
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import bvh, cli, clip, constraints, controller, kinematics, motion, tokenizer
+from t2mjax import bvh, cli, clip, constraints, controller, kinematics, motion, skeleton, tokenizer
 from t2mjax.engine import Engine
 
 CAPTION = "a neutral paced forward walk from start to finish"
@@ -70,7 +70,7 @@ def test_generate_cli_npz_mp4_bvh(tiny_bundle, tmp_path):
     read_joints, _, names, _, fps = bvh.read_bvh(bvh_path)
     rotations = np.asarray(motion.global_rotations(jnp.asarray(features)), np.float64)
     expected = np.asarray(kinematics.joints_from_rotations(rotations, joints[:, 0].astype(np.float64),
-                                                           bvh.default_rest_joints()))
+                                                           skeleton.rest_joints()))
     assert read_joints.shape == (FRAMES, 30, 3) and fps == 30.0
     assert np.abs(read_joints - expected).max() < BVH_MATCH_M
     np.testing.assert_allclose(read_joints[:, 0], joints[:, 0], atol=1e-5, rtol=0)

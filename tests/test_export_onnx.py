@@ -11,7 +11,7 @@ import numpy as np
 import onnxruntime
 import pytest
 
-from t2mjax import pipeline, sampling
+from t2mjax import motion, pipeline, sampling
 from t2mjax.export import draw as draw_lib
 from t2mjax.export import onnx_graphs
 from t2mjax.export import request as request_lib
@@ -72,7 +72,13 @@ def test_each_graph_equals_jax_on_the_engines_intermediates(exported):
         placed = _check(exported, f"recompose_T{FRAMES}_F{4 * N}", {
             "body": decoded["body"], "frames": decoded["frames"], "P": passed.P, "head": passed.head,
             "delta": passed.delta, "T": arrays["T"]})
-    np.testing.assert_allclose(placed["features"], passed.features, atol=1e-4, rtol=0)  # the pass's own clip
+    # The pass's own clip, through the chain of graphs: positions within 1e-4; a velocity is fps x the difference
+    # of two frames' positions, so it may differ by up to 2 x fps x 1e-4.
+    velocity = np.arange(motion.NUM_FEATURES)[motion.VELOCITIES]
+    others = np.setdiff1d(np.arange(motion.NUM_FEATURES), velocity)
+    np.testing.assert_allclose(placed["features"][..., others], passed.features[..., others], atol=1e-4, rtol=0)
+    np.testing.assert_allclose(placed["features"][..., velocity], passed.features[..., velocity],
+                               atol=2 * spec.fps * 1e-4, rtol=0)
 
 
 def test_the_draw_graph_draws_jax_categoricals_tokens(exported):

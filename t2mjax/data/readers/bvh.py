@@ -41,7 +41,7 @@ def _match_joints(names, parents, where):
 
 def _unit_scale(joints, where):
     """1 for metres, 100 for centimetres, from frame 0's bone lengths against the rest pose."""
-    rest = bvh_io.default_rest_joints().astype(np.float64)
+    rest = skeleton.rest_joints().astype(np.float64)
     parents = np.array(skeleton.PARENTS[1:])
     rest_length = np.linalg.norm(rest[1:] - rest[parents], axis=-1)
     file_length = np.linalg.norm(joints[0, 1:] - joints[0, parents], axis=-1)
