@@ -20,7 +20,6 @@ import numpy as np
 from t2mjax import assemble, captions, components, gpt, skeleton, vq
 from train import vq_eval
 
-REST = os.path.join(os.path.dirname(__file__), "..", "t2mjax", "assets", "somaskel30_rest_joints.npy")
 
 
 def measure(vq_dir, gpt_dir, seeds=4):
@@ -30,7 +29,7 @@ def measure(vq_dir, gpt_dir, seeds=4):
         raise ValueError(f"gpt: {gpt_dir} records caption_features {spec!r}; this measurement needs kind 'seeded'")
     stats = assemble.read_stats(os.path.join(os.path.dirname(os.path.abspath(vq_dir)), "stats"))
     layout = vq_eval.BodyLayout.from_stats(stats)
-    rest_J3 = np.load(REST)
+    rest_J3 = skeleton.rest_joints()
     rest = skeleton.bone_lengths(rest_J3)
     texts = list(spec["captions"])
     cond_BC = np.stack([captions.seeded_feature(text, gpt_c.config.clip_dim) for text in texts])

@@ -32,13 +32,12 @@ from t2mjax.evaluation import scoring
 CARD_CAPTION = "A neutral paced forward walk from start to finish"  # the published model card's example
 MAIN_CAPTION = "a person walks forward"  # the README's main job
 S_CURVE = "0,0,0;100,1.5,4;199,0,8"
-REST = pathlib.Path(__file__).resolve().parents[1] / "t2mjax" / "assets" / "somaskel30_rest_joints.npy"
 LIMITS = {"median_waypoint_error_cm": 5.0, "mean_bone_error_cm": 2.0}  # issue 18's must-show bounds
 
 
 def bone_error_cm(joints_TJ3, valid_len):
     """Mean |bone length - rest bone length| (cm) over the 29 bones and the first valid_len frames."""
-    rest_B = np.linalg.norm(skeleton.bone_offsets(np.load(REST))[1:], axis=-1)
+    rest_B = np.linalg.norm(skeleton.bone_offsets(skeleton.rest_joints())[1:], axis=-1)
     joints_TJ3 = np.asarray(joints_TJ3, np.float64)[:valid_len]
     return float(100.0 * np.mean(np.abs(skeleton.bone_lengths(joints_TJ3) - rest_B)))
 

@@ -112,8 +112,9 @@ def _export_check(workdir, out_path):
     engine = Engine.load(bundle_dir)
     _, waypoints, _ = sparse_inputs(engine.configs["controller"], 1)
     path, caption, key, T = waypoint_lists(waypoints)[0], "a person walks forward and turns", jax.random.PRNGKey(1), 200
-    clip = engine.generate([caption], [path], T, key)[0]
-    engine_first, engine_ms = _timed(lambda: engine.generate([caption], [path], T, key))
+    # The exported passes end at the recompose: compare them with the engine's clip before the cleanup.
+    clip = engine.generate([caption], [path], T, key, cleanup=False)[0]
+    engine_first, engine_ms = _timed(lambda: engine.generate([caption], [path], T, key, cleanup=False))
     arrays, frames = request.request_arrays(engine, caption, path, T, key, waypoints=16)
     lines = [f"# Export on {jax.devices()[0].device_kind} (released-size random weights, T = {T}, batch 1)", "",
              f"Measured by `python -m bench.gpu` ({'; '.join(sys.argv[1:]) or 'defaults'}). Engine.generate: "

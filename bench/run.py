@@ -246,7 +246,7 @@ class Bench:
 
         def call():
             captions = fixed if cached else captions_for(batch, f"e2e{next(counter)}")
-            return e.generate(captions, lists, T, jax.random.PRNGKey(1))
+            return e.generate(captions, lists, T, jax.random.PRNGKey(1), cleanup=False)  # the reference has none
 
         clips = call()  # warm-up (compiles), also what the rounds and valid lengths are read from
         return call, {"follow_up_rounds_mean": float(np.mean([c.follow_up_rounds for c in clips])),

@@ -57,12 +57,12 @@ def measure(engine, path, runs, chunk, cached, log):
 
     key = jax.random.PRNGKey(1)
     _one_stream(engine, caption(), path, key, chunk)  # warm-up: compiles
-    engine.generate([caption()], [path], T, key)
+    engine.generate([caption()], [path], T, key, cleanup=False)  # what the stream yields
     streams, generates = [], []
     for index in range(runs):
         streams.append(_one_stream(engine, caption(), path, key, chunk))
         start = time.perf_counter()
-        engine.generate([caption()], [path], T, key)
+        engine.generate([caption()], [path], T, key, cleanup=False)  # what the stream yields
         generates.append((time.perf_counter() - start) * 1e3)
         log(f"  {'cached' if cached else 'new   '} run {index}: first {FIRST} frames {streams[-1]['first_ms']:.1f} ms, "
             f"clip {streams[-1]['clip_ms']:.1f} ms, generate {generates[-1]:.1f} ms")

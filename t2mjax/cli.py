@@ -298,7 +298,8 @@ def build_parser():
     generate.add_argument("--bvh", type=argtypes.suffix(".bvh"), help="also export a .bvh")
     generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
     generate.add_argument("--force", action="store_true", help="overwrite existing output files")
-    generate.add_argument("--cleanup", action="store_true", help="pin the stance feet after the recompose (leg IK)")
+    generate.add_argument("--no-cleanup", dest="cleanup", action="store_false",
+                          help="skip the foot cleanup that pins the stance feet after the recompose (docs/CLEANUP.md)")
     generate.set_defaults(run=run_generate, command_parser=generate)
 
     batch = commands.add_parser("batch", help="many jobs from a .jsonl file, batched",
@@ -313,7 +314,8 @@ def build_parser():
     batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
     batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
     batch.add_argument("--force", action="store_true", help="regenerate every job, replacing existing outputs")
-    batch.add_argument("--cleanup", action="store_true", help="pin the stance feet after the recompose (leg IK)")
+    batch.add_argument("--no-cleanup", dest="cleanup", action="store_false",
+                       help="skip the foot cleanup that pins the stance feet after the recompose (docs/CLEANUP.md)")
     batch.set_defaults(run=run_batch, command_parser=batch)
 
     render = commands.add_parser("render", help="clip.npz -> mp4/gif",

@@ -188,7 +188,7 @@ class Engine:
         messages = cleanup.report_messages(jax.tree_util.tree_map(lambda x: np.asarray(x)[:batch], report))
         return out.replace(features=features, joints=joints), [tuple(m) for m in messages]
 
-    def generate(self, captions, constraint_lists, T, key, min_batch=1, cleanup=False):
+    def generate(self, captions, constraint_lists, T, key, min_batch=1, cleanup=True):
         """A batch of clips (list of Clip): caption b walks through constraint_lists[b] for T (or T[b]) frames.
 
         One jitted first pass for the whole batch (controller -> body GPT -> VQ decode -> recompose), then at most
@@ -197,8 +197,9 @@ class Engine:
         row's clip depends on its own caption, constraints, T and key only (not on its position or its batch
         mates) at a given padded batch size; `min_batch` fixes that size (the batch pads to the bucket of
         max(rows, min_batch)), which is how `t2mjax batch` makes a job's clip independent of its chunk. The same
-        inputs give the same clip on any device count. cleanup=True pins the stance feet after the recompose
-        (t2mjax.cleanup; docs/CLEANUP.md) and adds its report to each clip's notes.
+        inputs give the same clip on any device count. The foot cleanup (t2mjax.cleanup; docs/CLEANUP.md) pins
+        the stance feet after the recompose and adds its report to each clip's notes; cleanup=False returns the
+        recompose as it is (what Engine.stream yields).
         """
         captions = requests.check_captions(captions)
         constraint_lists = list(constraint_lists)
@@ -233,7 +234,7 @@ class Engine:
                     waypoints=waypoints, tokens=host.ids[index, :host.lengths[index]],
                     follow_up_rounds=int(rounds), tau=host.tau[index, :length].astype(np.float32), notes=notes)
 
-    def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=False):
+    def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=True):
         """Cap-and-reinfer (online adaptation): keep `clip`'s frames [0, frame), generate [frame, T) anew.
 
         `constraints` use the clip's absolute frame numbering and must lie in [frame + 1, T - 1]; T is the
@@ -267,10 +268,11 @@ class Engine:
     def stream(self, caption, constraints, T, key, chunk=streaming.DEFAULT_CHUNK):
         """generate's clip for one row as it is sampled: a generator of a StreamPath (the controller's path),
         then StreamChunks of `chunk` frames, each once the body tokens its frames depend on exist; the last
-        chunk carries the Clip (t2mjax/streaming.py, docs/STREAMING.md). Frames equal generate's for the key."""
+        chunk carries the Clip (t2mjax/streaming.py, docs/STREAMING.md). Frames equal generate's with
+        cleanup=False for the key: the cleanup pins a stance span at its mean, which needs the span's end."""
         return streaming.stream(self, caption, constraints, T, key, chunk)
 
-    def feats369(self, caption_or_feature, constraints, T, key, cleanup=False):
+    def feats369(self, caption_or_feature, constraints, T, key, cleanup=True):
         """(features float32 [T, 369], valid_len): the body on the controller's path (model card, feats369)."""
         result = self.generate([caption_or_feature], [constraints], T, key, cleanup=cleanup)[0]
         return result.features, result.valid_len

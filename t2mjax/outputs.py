@@ -107,7 +107,7 @@ def print_notes(name, clip_result):
 
 
 def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m",
-                      force=False, cleanup=False):
+                      force=False, cleanup=True):
     """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Every output path is checked
     before the bundle is loaded. Returns the Clip."""
     from t2mjax.engine import Engine
@@ -153,7 +153,7 @@ def bundle_fingerprint(bundle_dir):
     return file_hash(os.path.join(bundle_dir, "manifest.json"))
 
 
-def job_fingerprint(job, bundle, cleanup=False):
+def job_fingerprint(job, bundle, cleanup=True):
     """What makes a job's clip: its caption, waypoints, frames, seed, the bundle and the cleanup option."""
     waypoints = [[item.frame, *item.value] for item in job["waypoints"]]
     spec = json.dumps({"caption": job["caption"], "waypoints": waypoints, "frames": job["frames"],
@@ -180,7 +180,7 @@ def _recorded_job(npz_path):
         return None
 
 
-def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup=False):
+def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup=True):
     """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in out_dir."""
     generate, render, complete, failed = [], [], [], []
     for job in jobs:
@@ -219,7 +219,7 @@ def _render_job(job, outputs, fps, features=None, joints=None, render=None):
 
 
 def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
-                            problems=(), progress=True, cleanup=False):
+                            problems=(), progress=True, cleanup=True):
     """`t2mjax batch`: jobs (cli.read_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh); returns a BatchReport.
 
     Every job is checked before anything is generated; a job that breaks a rule, or fails at run time, is reported

@@ -179,13 +179,15 @@ def test_the_cleanup_toggle_reaches_the_engine():
     app = server.start(engine=session.DemoEngine(recording), label="recording", host="127.0.0.1", port=0,
                        verbose=False)
     try:
+        assert app.cleanup_toggle.value is True  # the engine's default
         app.load_preset("single")
         app.generate()
-        app.cleanup_toggle.value = True
+        app.cleanup_toggle.value = False
         app.generate()
         app.continue_from_current()
+        app.cleanup_toggle.value = True
         app.stream_toggle.value = True  # Engine.stream has no cleanup: the clip is generated whole (no stream here)
         app.generate()
-        assert recording.cleanup_flags == [False, True, True, True]
+        assert recording.cleanup_flags == [True, False, False, True]
     finally:
         server.stop(app)

@@ -37,7 +37,7 @@ def _root_speed_scaled(engine, scale):
 def _streamed(engine, T, key, chunk, waypoints=WAYPOINTS):
     path = constraints.parse_waypoints(waypoints)
     items = list(engine.stream(CAPTION, path, T, key, chunk=chunk))
-    return items, engine.generate([CAPTION], [path], T, key)[0]
+    return items, engine.generate([CAPTION], [path], T, key, cleanup=False)[0]  # the stream has no cleanup
 
 
 def _assert_equal_to_generate(items, clip, T, chunk):

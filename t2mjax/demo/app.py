@@ -54,6 +54,7 @@ class DemoApp:
         self._stop = threading.Event()
         self.view = scene.SceneView(server.scene)
         self._build_gui(bundle_label)
+        self.engine.cleanup = bool(self.cleanup_toggle.value)
         server.scene.on_click()(self._on_scene_click)
         self._player = threading.Thread(target=self._play_loop, name="t2mjax-demo-autoplay", daemon=True)
         self._player.start()
@@ -100,7 +101,9 @@ class DemoApp:
             self.seed_input = gui.add_number("seed", initial_value=0, min=0, max=2 ** 31 - 1, step=1)
             self.stream_toggle = gui.add_checkbox("stream (play chunks as they arrive)",
                                                   initial_value=self._stream_initial)
-            self.cleanup_toggle = gui.add_checkbox("foot cleanup (pin stance feet)", initial_value=False)
+            # A stream cannot wait for the cleanup (docs/STREAMING.md): --stream starts with the box unticked.
+            self.cleanup_toggle = gui.add_checkbox("foot cleanup (pin stance feet)",
+                                                   initial_value=not self._stream_initial)
             self.generate_button = gui.add_button("generate")
             self.continue_button = gui.add_button("continue from current frame")
         with gui.add_folder("Playback"):

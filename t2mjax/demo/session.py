@@ -131,7 +131,7 @@ class DemoEngine:
         self.engine = engine
         self.synthetic = synthetic
         self.summary = summary
-        self.cleanup = False
+        self.cleanup = True  # the engine's default; the demo's box turns it off
         self.fps = float(engine.layout["fps"])
 
     @property

@@ -93,7 +93,7 @@ def _engine_outputs(engine, chunk, cases, arrays):
     chosen = [cases[index] for index in members]
     clips = engine.generate([case.caption for case in chosen], [case.constraints for case in chosen],
                             [case.frames for case in chosen], [case_key(case) for case in chosen],
-                            min_batch=chunk.rows)
+                            min_batch=chunk.rows, cleanup=False)  # scored raw; the cleanup is its own variant
     features = np.zeros_like(arrays.body)
     for row, clip in enumerate(clips):
         features[row, :len(clip.features)] = clip.features
