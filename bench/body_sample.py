@@ -21,7 +21,6 @@ from t2mjax import assemble, captions, components, gpt, skeleton, vq
 from train import vq_eval
 
 
-
 def measure(vq_dir, gpt_dir, seeds=4):
     vq_c, gpt_c = components.load(vq_dir, kind="vq"), components.load(gpt_dir, kind="gpt")
     spec = gpt_c.meta.get("caption_features", {})

@@ -4,8 +4,8 @@
 
 REQUEST.npz: a request file of `t2mjax export` (caption features, padded waypoints, mask, T, keys; batch 1).
 OUT.npz: features [T, 369], joints [T, J, 3], valid_len, P, head, delta, tau, tokens, follow_up_rounds: the
-engine's generate for that request. The host loop below is the engine's: the controller's path, the body GPT
-sampled token by token (the KV cache goes in and out of gpt_step; the draw graph picks each token with the
+engine's generate for that request, before the foot cleanup (generate(..., cleanup=False)). The host loop below
+is the engine's: the controller's path, the body GPT sampled token by token (the KV cache goes in and out of gpt_step; the draw graph picks each token with the
 engine's keys), the VQ decode and the recompose, then up to follow_up_rounds cap-and-reinfer rounds.
 """
 

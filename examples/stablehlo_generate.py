@@ -25,7 +25,8 @@ def _program(export_dir, name):
 
 
 def generate(export_dir, request):
-    """The engine's generate for the request's rows: the first pass, then rounds for the rows that need more."""
+    """The engine's generate (cleanup=False) for the request's rows: the first pass, then rounds for the rows that
+    need more."""
     export_dir = pathlib.Path(export_dir)
     manifest = json.loads((export_dir / "manifest.json").read_text())
     frames, count = int(request.pop("frames")), request["waypoints"].shape[1]

@@ -240,7 +240,8 @@ class Engine:
         `constraints` use the clip's absolute frame numbering and must lie in [frame + 1, T - 1]; T is the
         continued clip's total length, at most frame + max_frames. The result is one Clip of T frames
         (t2mjax/continuation.py). Jitted shapes depend on the segment's frame and waypoint buckets and the
-        context length only, never on `frame`.
+        context length only, never on `frame`. The foot cleanup (on by default) runs on the new segment alone:
+        the kept frames stay as they were, so a stance across `frame` is pinned on each side by its own part.
         """
         frame, T = continuation.check_frames(clip, frame, T, self.max_frames)
         requests.check_caption(caption)
@@ -273,7 +274,8 @@ class Engine:
         return streaming.stream(self, caption, constraints, T, key, chunk)
 
     def feats369(self, caption_or_feature, constraints, T, key, cleanup=True):
-        """(features float32 [T, 369], valid_len): the body on the controller's path (model card, feats369)."""
+        """(features float32 [T, 369], valid_len): the body on the controller's path (model card, feats369), with
+        the foot cleanup unless cleanup=False (the model card's feats369 has none)."""
         result = self.generate([caption_or_feature], [constraints], T, key, cleanup=cleanup)[0]
         return result.features, result.valid_len
 

@@ -8,6 +8,7 @@ to the rest-pose offset, p[j] = p[parent] + R_global[parent] @ (rest[j] - rest[p
 rotation therefore orients its children, and the rotations of leaf joints (eyes, finger ends, toes' tips)
 do not move any position.
 Local rotations: R_global[j] = R_global[parent] @ R_local[j]; the root's local rotation is its global one.
+fit_bone_lengths puts joint positions back on the rest pose's bone lengths (every decoded body, docs/PIPELINE.md).
 """
 
 import jax.numpy as jnp
@@ -59,9 +60,11 @@ def joints_from_rotations(global_rot_mats, root_position, rest_joints):
 
 def fit_bone_lengths(joints, rest_joints):
     """Joints [..., J, 3] with every bone (joint minus parent) at the rest pose's length and its own direction,
-    the root where it was: the nearest pose on the skeleton that keeps every bone's direction. A bone shorter
-    than 1e-6 m has no direction and takes the rest pose's; gradients stay finite there."""
+    the root where it was: the one pose on the skeleton with the input's bone directions. Length errors add up
+    along a chain, so a foot moves by the sum of its leg bones' errors. A bone shorter than 1e-6 m has no
+    direction and takes the rest pose's (not turned with the body); gradients stay finite there."""
     joints = jnp.asarray(joints)
+    joints = joints.astype(jnp.result_type(joints.dtype, jnp.float32))
     if joints.shape[-2:] != (J, 3):
         raise ValueError(f"joints: expected shape [..., {J}, 3], got {joints.shape}")
     rest_joints = jnp.asarray(rest_joints, joints.dtype)

@@ -190,7 +190,8 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup
             generate.append(job)
         elif _recorded_job(outputs["npz"]) != fingerprint:
             failed.append((job["name"], f"{outputs['npz']} exists but was not made by this job with this bundle "
-                                        f"(pass --force to replace it)"))
+                                        f"(or with another cleanup option: the cleanup is on by default, --no-cleanup turns it "
+                                        f"off; pass --force to replace it)"))
         elif all(path.exists() for path in outputs.values()):
             complete.append(job)
         else:

@@ -1,5 +1,6 @@
 """Streaming generation (Engine.stream): the controller's path first, then output frames in chunks as soon as
-the body tokens they depend on exist. The frames equal Engine.generate's for the same request and key.
+the body tokens they depend on exist. The frames equal Engine.generate's with cleanup=False for the same request
+and key (the foot cleanup pins a stance span at its mean, which needs the span's end).
 
 Axis letters: B batch (one row, padded to the engine's batch bucket), T frames (the frame bucket), N tokens (the
 pass's token buffer, all rounds), F body frames (4 N), W tokens of a decode window, J joints.
@@ -297,7 +298,7 @@ def _stream(engine, rows, item, name, constraints, T, chunk):
 
 
 def _clip(engine, name, constraints, rows, T, placed, shown, paths, ids_BN, tokens, rounds):
-    """The Clip that Engine.generate returns for this request (Engine._clip's fields), of the streamed frames."""
+    """The Clip that Engine.generate(..., cleanup=False) returns for this request (Engine._clip's fields)."""
     P, head, delta = (np.asarray(x)[0, :T] for x in paths)
     features, joints = (np.concatenate(parts).astype(np.float32) for parts in zip(*shown))
     return Clip(caption=name, features=features, joints=joints, valid_len=placed.valid, path=P, head=head, delta=delta,

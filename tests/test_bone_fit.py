@@ -57,7 +57,7 @@ def test_a_bone_of_zero_length_takes_the_rest_direction_with_finite_gradients(re
     joints = rest_joints.copy()
     joints[24] = joints[23]  # LeftFoot onto LeftShin: the shin -> foot bone has no direction
     fitted = np.asarray(kinematics.fit_bone_lengths(joints, rest_joints))
-    np.testing.assert_allclose(fitted[24] - fitted[23], rest_joints[24] - rest_joints[23], atol=1e-12)
+    np.testing.assert_allclose(fitted[24] - fitted[23], rest_joints[24] - rest_joints[23], atol=1e-7)  # float32
     grad = jax.grad(lambda j: jnp.sum(kinematics.fit_bone_lengths(j, rest_joints) ** 2))(jnp.asarray(joints))
     assert np.isfinite(np.asarray(grad)).all()
 

@@ -158,11 +158,11 @@ class RecordingEngine:
     def __init__(self):
         self.cleanup_flags = []
 
-    def generate(self, captions, constraint_lists, T, key, cleanup=False):
+    def generate(self, captions, constraint_lists, T, key, cleanup=True):
         self.cleanup_flags.append(cleanup)
         return [self._clip(T)]
 
-    def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=False):
+    def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=True):
         self.cleanup_flags.append(cleanup)
         return self._clip(T)
 

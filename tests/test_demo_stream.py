@@ -63,3 +63,12 @@ def test_streamed_generate_shows_the_plain_generate_clip(app):
     np.testing.assert_allclose(streamed.joints, plain.joints, atol=1e-5, rtol=0)
     np.testing.assert_allclose(streamed.path, plain.path, atol=1e-6, rtol=0)
     assert streamed.valid_len == plain.valid_len
+
+
+def test_the_stream_refuses_the_cleanup(app):
+    app.engine.cleanup = True
+    try:
+        with pytest.raises(ValueError, match="foot cleanup cannot be streamed"):
+            next(app.engine.stream("a person walks forward", np.array([[0, 0.0, 0.0], [119, 0.0, 4.0]]), 120, SEED))
+    finally:
+        app.engine.cleanup = False

@@ -110,7 +110,8 @@ def test_the_onnxruntime_example_writes_the_engines_clip(exported, tmp_path):
         request_lib.save_request(tmp_path / f"{name}.npz", arrays, frames)
         files = [out, tmp_path / f"{name}.npz", tmp_path / f"{name}-out.npz"]
         run_blocked(REPO / "examples" / "onnx_generate.py", files, ("t2mjax", "jax", "flax"), REPO)
-        clip = engine.generate([CAPTION], [path(text)], T, jax.random.PRNGKey(seed), cleanup=False)[0]  # ends at the recompose
+        # The exported graphs end at the recompose: the engine's clip before the cleanup.
+        clip = engine.generate([CAPTION], [path(text)], T, jax.random.PRNGKey(seed), cleanup=False)[0]
         assert clip.follow_up_rounds == (2 if name == "long" else 0), name
         with np.load(tmp_path / f"{name}-out.npz") as written:
             np.testing.assert_array_equal(written["tokens"], clip.tokens)

@@ -41,7 +41,7 @@ def test_the_exported_pass_gives_the_engines_clip_in_a_fresh_process(exported):
         files += [root / f"{case}.npz", root / f"{case}-out.npz"]
     run_blocked(SCRIPT, [root / "out"] + files, ("t2mjax", "flax"), REPO)  # one process: one compilation
     for case, text in PATHS.items():
-        clip = engine.generate([CAPTION], [path(text)], T, key, cleanup=False)[0]  # the first pass ends at the recompose
+        clip = engine.generate([CAPTION], [path(text)], T, key, cleanup=False)[0]  # the passes end at the recompose
         assert clip.follow_up_rounds == (2 if case == "follow-up rounds" else 0), case
         with np.load(root / f"{case}-out.npz") as out:
             assert int(out["follow_up_rounds"][0]) == clip.follow_up_rounds

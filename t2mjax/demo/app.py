@@ -54,7 +54,7 @@ class DemoApp:
         self._stop = threading.Event()
         self.view = scene.SceneView(server.scene)
         self._build_gui(bundle_label)
-        self.engine.cleanup = bool(self.cleanup_toggle.value)
+        self.engine.cleanup = bool(self.cleanup_toggle.value)  # the engine follows the box from the start
         server.scene.on_click()(self._on_scene_click)
         self._player = threading.Thread(target=self._play_loop, name="t2mjax-demo-autoplay", daemon=True)
         self._player.start()

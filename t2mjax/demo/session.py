@@ -205,8 +205,12 @@ class DemoEngine:
         return self._extend(clip, caption, rows, frames, key, free, index=1)
 
     def stream(self, caption, waypoints, frames, seed, chunk=30):
-        """generate's clip as Engine.stream makes it: yields ("path", P [T, 2]), then ("joints", [n, J, 3] of
-        the frames so far) per chunk of the first segment, then ("clip", DemoClip), the very clip of generate."""
+        """generate's clip (with cleanup off) as Engine.stream makes it: yields ("path", P [T, 2]), then ("joints",
+        [n, J, 3] of the frames so far) per chunk of the first segment, then ("clip", DemoClip), the very clip of
+        generate."""
+        if self.cleanup:
+            raise ValueError("stream: the foot cleanup cannot be streamed (a stance span is pinned at its mean, "
+                             "which needs the span's end); set cleanup to False first")
         caption = _check_caption(caption)
         frames = _check_total(frames)
         rows = _rows_within(waypoints, frames)

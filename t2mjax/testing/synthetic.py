@@ -45,7 +45,7 @@ CONFIGS = {
 def synthetic_motion():
     """[300, 369] features: the rest pose along the packaged root path, facing along it, legs swinging."""
     path_T2 = np.load(ASSETS / "preset_root_path.npy").astype(np.float64)
-    rest_J3 = np.load(ASSETS / "somaskel30_rest_joints.npy").astype(np.float64)
+    rest_J3 = skeleton.rest_joints().astype(np.float64)
     frames = len(path_T2)
     step_T2 = np.gradient(path_T2, axis=0)
     theta_T = np.arctan2(step_T2[:, 0], step_T2[:, 1])  # facing (sin, cos) along the path
