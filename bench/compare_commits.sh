@@ -8,6 +8,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OLD=$1 NEW=$2 ROUNDS=${3:-2} OUT=${4:-/tmp/compare_commits}
 mkdir -p "$OUT"
+# The worktrees sit in OUT, and the tests' assets read ../shared from a tree: give OUT this checkout's.
+[ -e "$OUT/shared" ] || ln -s "$(cd .. && pwd)/shared" "$OUT/shared"
 tree() {  # a worktree of commit $1 at $OUT/tree-$1, sharing this checkout's .venv
     local dir="$OUT/tree-$1"
     [ -d "$dir" ] || { git worktree add -q --detach "$dir" "$1"; ln -s "$PWD/.venv" "$dir/.venv"; }
