@@ -37,7 +37,7 @@ LIMITS = {"median_waypoint_error_cm": 5.0, "mean_bone_error_cm": 2.0}  # issue 1
 
 def bone_error_cm(joints_TJ3, valid_len):
     """Mean |bone length - rest bone length| (cm) over the 29 bones and the first valid_len frames."""
-    rest_B = np.linalg.norm(skeleton.bone_offsets(skeleton.rest_joints())[1:], axis=-1)
+    rest_B = skeleton.bone_lengths(skeleton.rest_joints())
     joints_TJ3 = np.asarray(joints_TJ3, np.float64)[:valid_len]
     return float(100.0 * np.mean(np.abs(skeleton.bone_lengths(joints_TJ3) - rest_B)))
 

@@ -37,6 +37,12 @@ def _check_rotations(rotations, name):
         raise ValueError(f"{name}: expected shape [..., {J}, 3, 3], got {rotations.shape}")
 
 
+def _rest_bones(rest_joints):
+    """[J-1, 3] rest-pose vector of each bone, joint j minus its parent (j = 1..29): the traceable twin of
+    skeleton.bone_offsets, so the rest pose can be a jit argument."""
+    return rest_joints[1:] - rest_joints[_PARENTS[1:]]
+
+
 def joints_from_rotations(global_rot_mats, root_position, rest_joints):
     """Global joint positions [..., T, J, 3] from global rotations [..., T, J, 3, 3], the pelvis position
     [..., T, 3] and the rest pose [J, 3] (somaskel30_rest_joints.npy)."""
@@ -49,11 +55,9 @@ def joints_from_rotations(global_rot_mats, root_position, rest_joints):
     rest_joints = jnp.asarray(rest_joints, global_rot_mats.dtype)
     if rest_joints.shape != (J, 3):
         raise ValueError(f"rest_joints: expected shape ({J}, 3), got {rest_joints.shape}")
-    # Traceable twin of skeleton.bone_offsets, so the rest pose can be a jit argument.
-    offsets = rest_joints - jnp.where(_PARENTS[:, None] >= 0, rest_joints[np.maximum(_PARENTS, 0)], 0.0)
     # Each bone's world-space vector; positions are then sums along the chain to the root.
     parent_rotations = global_rot_mats[..., _PARENTS[1:], :, :]
-    bones = jnp.einsum("...jab,jb->...ja", parent_rotations, offsets[1:])
+    bones = jnp.einsum("...jab,jb->...ja", parent_rotations, _rest_bones(rest_joints))
     chains = jnp.asarray(_BONE_CHAINS, global_rot_mats.dtype)
     return root_position[..., None, :] + jnp.einsum("jb,...bc->...jc", chains, bones)
 
@@ -67,8 +71,7 @@ def fit_bone_lengths(joints, rest_joints):
     joints = joints.astype(jnp.result_type(joints.dtype, jnp.float32))
     if joints.shape[-2:] != (J, 3):
         raise ValueError(f"joints: expected shape [..., {J}, 3], got {joints.shape}")
-    rest_joints = jnp.asarray(rest_joints, joints.dtype)
-    offsets = rest_joints[1:] - rest_joints[_PARENTS[1:]]
+    offsets = _rest_bones(jnp.asarray(rest_joints, joints.dtype))
     rest_lengths = jnp.sqrt(jnp.sum(offsets * offsets, axis=-1))
     bones = joints[..., 1:, :] - joints[..., _PARENTS[1:], :]
     squared = jnp.sum(bones * bones, axis=-1, keepdims=True)
