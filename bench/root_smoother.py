@@ -29,7 +29,7 @@ def previous_smoother(pelvis):
     path = jnp.broadcast_to(jnp.mean(pelvis, axis=-2, keepdims=True), pelvis.shape)
     for stride in smoothing.level_strides(pelvis.shape[-2]):
         level = pelvis[::stride]
-        coarse = smoothing._admm_at_level(level, path[::stride], smoothing._x_update_matrix(len(level)),
+        coarse = smoothing._admm_at_level(level, path[::stride], smoothing._x_update_band(len(level)),
                                           smoothing.MARGIN, smoothing.ADMM_ITERATIONS, smoothing.OVER_RELAXATION)
         path = coarse if stride == 1 else smoothing._refine(path, coarse, stride)
     return np.asarray(smoothing._project_to_tube(path, pelvis, smoothing.MARGIN))

@@ -7,7 +7,7 @@ what it computes): coarse-to-fine over-relaxed ADMM for min |D2 s|^2 s.t. |s - p
 followed by linear interpolation to the next, including the pass after the finest level that averages
 every frame with the next one (so the root can leave the 6 cm tube). The schedule, in words, and how close
 this float32 version is to a float64 run of it: docs/SMOOTHING.md. Each ADMM iteration is one fixed [N, N]
-matrix product plus a projection inside lax.fori_loop: jittable, batched over leading axes, differentiable.
+banded matrix product plus a projection inside lax.fori_loop: jittable, batched over leading axes, differentiable.
 """
 
 import functools
@@ -42,28 +42,71 @@ def _project_to_tube(points, centres, radius):
     return centres + offset * jnp.minimum(1.0, radius / length)
 
 
-@functools.lru_cache(maxsize=256)  # a dataset build meets every level size of its clip lengths
+# rho (G + rho I)^-1 is dense, but its entries fall off about 0.53x per frame away from the diagonal (and away
+# from the ends): past 48 frames they are below 1e-14 of the largest, far under float32 rounding. So the x-update
+# is kept as its 2W + 1 central diagonals and costs O(N) per iteration and to build, not O(N^2) and O(N^3).
+X_UPDATE_HALF_WIDTH = 48
+X_UPDATE_BAND = 2 * X_UPDATE_HALF_WIDTH + 1
+_BAND_SOLVE_FRAMES = 4 * X_UPDATE_HALF_WIDTH + 1  # rows within 2W of an end come from an exact solve this size
+
+
 def _x_update_matrix(num_frames):
     """rho (D2^T D2 + rho I)^-1 [N, N] with the published step rho = 0.25 sqrt(max diag D2^T D2)."""
     d2 = second_difference_matrix(num_frames)
     gram = d2.T @ d2
     step = 0.25 * math.sqrt(np.max(np.diag(gram)))
-    matrix = np.linalg.inv(gram + step * np.eye(num_frames)) * step
-    matrix.setflags(write=False)
-    return matrix
+    return np.linalg.inv(gram + step * np.eye(num_frames)) * step
+
+
+@functools.lru_cache(maxsize=256)  # a dataset build meets every level size of its clip lengths
+def _x_update_band(num_frames):
+    """_x_update_matrix as diagonals [N, 2W+1]: band[i, k] = M[i, i + k - W], 0 where that column is off the matrix.
+
+    Rows within 2W of either end are those of the exact (4W+1)-frame matrix (the far end is > 2W away, so it
+    cannot reach them); rows between repeat its middle row, the matrix being Toeplitz there."""
+    half = X_UPDATE_HALF_WIDTH
+    size = min(num_frames, _BAND_SOLVE_FRAMES)
+    exact = _x_update_matrix(size)
+    offsets = np.arange(-half, half + 1)
+    band = np.zeros((num_frames, X_UPDATE_BAND))
+
+    def copy_rows(exact_rows, band_rows):
+        columns = exact_rows[:, None] + offsets
+        inside = (columns >= 0) & (columns < size)
+        band[band_rows] = np.where(inside, exact[exact_rows[:, None], np.clip(columns, 0, size - 1)], 0.0)
+
+    if num_frames == size:
+        copy_rows(np.arange(size), np.arange(size))
+    else:
+        head, tail = np.arange(2 * half), np.arange(size - 2 * half, size)
+        copy_rows(head, head)
+        copy_rows(tail, tail + num_frames - size)
+        middle = np.arange(2 * half, num_frames - 2 * half)
+        copy_rows(np.full(middle.size, 2 * half), middle)
+    band.setflags(write=False)
+    return band
+
+
+def _band_matmul(band, values):
+    """M @ values for M given by its diagonals: band [..., N, 2W+1], values [..., N, 2] -> [..., N, 2]."""
+    half = (band.shape[-1] - 1) // 2
+    num_frames = values.shape[-2]
+    padded = jnp.pad(values, [(0, 0)] * (values.ndim - 2) + [(half, half), (0, 0)])
+    return sum(band[..., k, None] * padded[..., k:k + num_frames, :] for k in range(band.shape[-1]))
 
 
 def _admm_at_level(pelvis, initial, x_update, margin, iterations, over_relaxation):
     """ADMM on one resolution level: z = project(x + u); u += a (x - z); x = rho (G + rho I)^-1 (z - u).
 
-    x_update is [N, N], or [..., N, N] with one matrix per row (padded rows: smooth_root_xz_padded)."""
+    x_update is the band [N, 2W+1] of _x_update_band, or [..., N, 2W+1] with one per row (padded rows:
+    smooth_root_xz_padded)."""
     x_update = jnp.asarray(x_update, pelvis.dtype)
 
     def iteration(_, state):
         x, u = state
         z = _project_to_tube(x + u, pelvis, margin)
         u = u + over_relaxation * (x - z)
-        x = jnp.matmul(x_update, z - u)
+        x = _band_matmul(x_update, z - u)
         return x, u
 
     x, _ = jax.lax.fori_loop(0, iterations, iteration, (initial, jnp.zeros_like(initial)))
@@ -126,7 +169,7 @@ def smooth_root_xz(pelvis_xz, margin=MARGIN, iterations=None, over_relaxation=OV
     path = jnp.zeros_like(pelvis_xz)  # the schedule starts from the mean of the path
     for stride in level_strides(num_frames):
         level_pelvis = pelvis_xz[..., ::stride, :]
-        coarse = _admm_at_level(level_pelvis, path[..., ::stride, :], _x_update_matrix(level_pelvis.shape[-2]),
+        coarse = _admm_at_level(level_pelvis, path[..., ::stride, :], _x_update_band(level_pelvis.shape[-2]),
                                 margin, iterations, over_relaxation)
         path = _refine(path, coarse, stride)
     return path + centre
@@ -136,8 +179,8 @@ def smooth_root_xz(pelvis_xz, margin=MARGIN, iterations=None, over_relaxation=OV
 # padded shape instead of once per clip length.
 
 def padded_level_matrices(lengths, padded_frames):
-    """(strides, matrices) for smooth_root_xz_padded: per level, [B, N_pad, N_pad] with each row's own
-    x-update matrix in its top-left N x N block and zeros elsewhere, so padded frames never couple in.
+    """(strides, bands) for smooth_root_xz_padded: per level, [B, N_pad, 2W+1] with each row's own x-update
+    band (_x_update_band) in its first N rows and zeros elsewhere, so padded frames never couple in.
 
     `lengths` [B] (concrete ints) must all have the same level_strides (e.g. all T in [2^k, 2^(k+1)), T >= 5).
     """
@@ -155,10 +198,10 @@ def padded_level_matrices(lengths, padded_frames):
     matrices = []
     for stride in strides:
         padded_count = len(range(0, padded_frames, stride))
-        matrix = np.zeros((lengths.size, padded_count, padded_count))
+        matrix = np.zeros((lengths.size, padded_count, X_UPDATE_BAND))
         for row, length in enumerate(lengths):
             count = len(range(0, int(length), stride))
-            matrix[row, :count, :count] = _x_update_matrix(count)
+            matrix[row, :count] = _x_update_band(count)
         matrices.append(matrix)
     return strides, tuple(matrices)
 

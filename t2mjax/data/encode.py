@@ -16,7 +16,7 @@ import numpy as np
 from t2mjax import motion, skeleton, smoothing
 
 BATCH_SIZE = 16
-MATRIX_BYTES = 64 * 2**20  # cap on one level's x-update matrices per batch (rows x T_pad^2 x 4 bytes)
+BAND_BYTES = 64 * 2**20  # cap on one level's x-update bands per batch (rows x T_pad x band width x 4 bytes)
 
 
 def padded_length(num_frames):
@@ -45,7 +45,8 @@ def _pad(joints, rotations, padded_frames):
 
 def _encode_group(clips, indices, padded_frames, batch_size):
     out = {}
-    rows = max(1, min(batch_size, MATRIX_BYTES // (4 * padded_frames * padded_frames)))
+    rows = max(1, min(batch_size, BAND_BYTES // (4 * padded_frames * smoothing.X_UPDATE_BAND)))
+    rows = min(rows, len(indices))  # a group smaller than a batch is not padded with copies of its clips
     for first in range(0, len(indices), rows):
         chunk = indices[first:first + rows]
         batch = chunk + [chunk[0]] * (rows - len(chunk))  # a full batch keeps the compiled shape
