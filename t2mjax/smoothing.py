@@ -43,9 +43,9 @@ def _project_to_tube(points, centres, radius):
 
 
 # rho (G + rho I)^-1 is dense, but its entries fall off about 0.53x per frame away from the diagonal (and away
-# from the ends): past 48 frames they are below 1e-14 of the largest, far under float32 rounding. So the x-update
-# is kept as its 2W + 1 central diagonals and costs O(N) per iteration and to build, not O(N^2) and O(N^3).
-X_UPDATE_HALF_WIDTH = 48
+# from the ends): what lies past 32 frames sums to under 1e-9 per row, far below float32 rounding (6e-8). So the
+# x-update is kept as its 2W + 1 central diagonals and costs O(N) per iteration and to build, not O(N^2), O(N^3).
+X_UPDATE_HALF_WIDTH = 32
 X_UPDATE_BAND = 2 * X_UPDATE_HALF_WIDTH + 1
 _BAND_SOLVE_FRAMES = 4 * X_UPDATE_HALF_WIDTH + 1  # rows within 2W of an end come from an exact solve this size
 

@@ -33,11 +33,14 @@ def _band_as_dense(band):
     return dense
 
 
-@pytest.mark.parametrize("num_frames", [3, 5, 40, 193, 194, 400, 1200])
+@pytest.mark.parametrize("num_frames", [3, 5, 40, 65, 129, 130, 400, 1200])
 def test_band_equals_the_dense_x_update(num_frames):
     dense = _dense_x_update(num_frames)
     rebuilt = _band_as_dense(smoothing._x_update_band(num_frames))
-    assert np.abs(rebuilt - dense).max() < 1e-13 * np.abs(dense).max()
+    # What the band drops changes an iterate by under 1e-9 of its size: far below float32 rounding.
+    assert np.abs(rebuilt - dense).sum(axis=1).max() < 1e-9
+    inside = rebuilt != 0
+    np.testing.assert_allclose(rebuilt[inside], dense[inside], rtol=0, atol=1e-14)
 
 
 def test_band_product_equals_the_dense_product():

@@ -10,12 +10,13 @@ error before anything is written. Layout and rules: docs/DATA.md.
 import dataclasses
 import hashlib
 import pathlib
+import tempfile
 
 import numpy as np
 import tqdm
 
-from t2mjax.data import encode, mirror, records, stats, store
-from t2mjax.data.readers import discover, humanml3d
+from t2mjax.data import corpus_splits, encode, label_captions, mirror, records, stats, store
+from t2mjax.data.readers import bandai, discover, humanml3d
 
 # Part of every cache key: change it whenever the bytes an unchanged source encodes to would change.
 ENCODING = "soma369: kimodo smoother with final pass, contacts by rule; hml263: as read"
@@ -70,7 +71,7 @@ def split_of(clip_id, val_fraction, test_fraction):
 
 
 def _skip(source, error):
-    return {"source": str(source.path if not source.name else source.files[0]), "reason": error.reason,
+    return {"source": source.shown if not source.name else str(source.files[0]), "reason": error.reason,
             "detail": error.detail}
 
 
@@ -79,12 +80,29 @@ def _check_output(out):
         raise DataBuildError(f"out: {out} exists and is not a folder")
     if (out / store.INDEX_FILE).is_file():
         try:
-            return store.read_index(out)
+            index = store.read_index(out)
         except ValueError as error:
             raise DataBuildError(f"out: {error}; refusing to overwrite it") from None
+        _check_writable(out)
+        return index
     if out.is_dir() and any(out.iterdir()):
         raise DataBuildError(f"out: {out} is a non-empty folder without {store.INDEX_FILE}; refusing to write into it")
+    _check_writable(out)
     return None
+
+
+def _check_writable(out):
+    """Write a probe file where `out` is (or will be created), so a read-only place fails before any source is read."""
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise DataBuildError(f"out: cannot write the dataset to {out}: {existing} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as error:
+        raise DataBuildError(f"out: cannot write the dataset to {out}: {error.strerror or error}") from None
 
 
 def _plan(sources, old_clips, out, skipped, progress):
@@ -92,7 +110,7 @@ def _plan(sources, old_clips, out, skipped, progress):
     plan, seen = [], set()
     for source in tqdm.tqdm(sources, desc="reading", unit="source", disable=not progress):
         if source.clip_id in seen:
-            skipped.append({"source": str(source.path), "reason": records.DUPLICATE_ID,
+            skipped.append({"source": source.shown, "reason": records.DUPLICATE_ID,
                             "detail": f"clip id {source.clip_id!r} is already taken by an earlier source"})
             continue
         seen.add(source.clip_id)
@@ -117,7 +135,7 @@ def _one_kind(plan, skipped):
         if item_kind == kind:
             kept.append(item)
         else:
-            skipped.append({"source": str(item[0].path), "reason": records.MIXED_KINDS,
+            skipped.append({"source": item[0].shown, "reason": records.MIXED_KINDS,
                             "detail": f"{item[0].clip_id} is {item_kind}; this dataset holds {kind} clips "
                                       f"(the first source's kind)"})
     return kind, kept
@@ -135,18 +153,29 @@ def _encode_new(plan, batch_size, progress):
     return features
 
 
-def _clip_entry(clip_id, source, sha, key, array, frames, fps, segments, split, kind, mirror_of=None):
-    return {"id": clip_id, "source": str(source.path), "reader": source.reader,
+def _clip_entry(clip_id, source, sha, key, array, frames, fps, segments, split, kind, labels, mirror_of=None):
+    return {"id": clip_id, "source": source.shown, "reader": source.reader,
             "files": [pathlib.Path(f).name for f in source.files], "sha256": sha, "key": key, "kind": kind,
             "array": array, "frames": int(frames), "fps": fps, "captions": [s.to_json() for s in segments],
-            "split": split, "mirror_of": mirror_of}
+            "split": split, "labels": labels, "mirror_of": mirror_of}
 
 
-def _store_clips(plan, new_features, out, kind, mirror_clips, val_fraction, test_fraction):
+def _labels(item):
+    _, _, _, prior, raw = item
+    return raw.labels if prior is None else prior.get("labels")
+
+
+def _mirrored_labels(labels):
+    return None if labels is None else {**labels, "content": label_captions.mirrored_content(labels["content"])}
+
+
+def _store_clips(plan, new_features, out, kind, mirror_clips, val_fraction, test_fraction, labelled_splits):
     """Write the new arrays (and mirrored copies); (clip entries, ids encoded, ids reused)."""
     (out / store.ARRAYS_DIR).mkdir(parents=True, exist_ok=True)
     clips, encoded, reused = [], [], []
-    for source, sha, key, prior, raw in plan:
+    for item in plan:
+        source, sha, key, prior, raw = item
+        labels = _labels(item)
         array = f"{store.ARRAYS_DIR}/{key[:32]}.npy"
         if prior is None:
             np.save(out / array, np.asarray(new_features[key], np.float32))
@@ -155,16 +184,20 @@ def _store_clips(plan, new_features, out, kind, mirror_clips, val_fraction, test
         else:
             segments = tuple(records.Segment.from_json(c) for c in prior["captions"])
             frames, fps = prior["frames"], prior["fps"]
+            if labels is not None:  # captions follow the current templates, not those of the earlier build
+                segments = bandai.captions(labels, frames)
             reused.append(source.clip_id)
-        split = source.split or split_of(source.clip_id, val_fraction, test_fraction)
-        clips.append(_clip_entry(source.clip_id, source, sha, key, array, frames, fps, segments, split, kind))
+        split = source.split or labelled_splits.get(source.clip_id) or split_of(source.clip_id, val_fraction,
+                                                                                  test_fraction)
+        clips.append(_clip_entry(source.clip_id, source, sha, key, array, frames, fps, segments, split, kind,
+                                 labels))
         if mirror_clips and kind == records.SOMA369:
             mirrored = f"{store.ARRAYS_DIR}/{key[:32]}-mirror.npy"
             if not (out / mirrored).is_file():
                 np.save(out / mirrored, mirror.mirror_features(np.load(out / array)))
             flipped = tuple(dataclasses.replace(s, text=mirror.mirror_caption(s.text)) for s in segments)
             clips.append(_clip_entry(source.clip_id + MIRROR_SUFFIX, source, sha, key, mirrored, frames, fps,
-                                     flipped, split, kind, mirror_of=source.clip_id))
+                                     flipped, split, kind, _mirrored_labels(labels), mirror_of=source.clip_id))
     return clips, encoded, reused
 
 
@@ -194,24 +227,43 @@ def _write_stats(out, kind, clips, plan, notes):
         np.save(folder / f"{name}.npy", value)
 
 
+def _label_cells(clips):
+    """content -> style -> clip count, over the labelled clips (a mirrored copy counts under its own labels)."""
+    cells = {}
+    for clip in clips:
+        if clip.get("labels"):
+            styles = cells.setdefault(clip["labels"]["content"], {})
+            styles[clip["labels"]["style"]] = styles.get(clip["labels"]["style"], 0) + 1
+    return cells
+
+
 def build_dataset(paths, out, *, strict=False, mirror_clips=False, val_fraction=DEFAULT_VAL_FRACTION,
-                  test_fraction=DEFAULT_TEST_FRACTION, batch_size=encode.BATCH_SIZE, progress=False):
-    """Build (or update) the dataset at `out` from the SRC `paths`; returns a BuildReport."""
+                  test_fraction=DEFAULT_TEST_FRACTION, batch_size=encode.BATCH_SIZE, progress=False,
+                  split_rule=corpus_splits.TAKES, held_out_actor=corpus_splits.DEFAULT_HELD_OUT_ACTOR):
+    """Build (or update) the dataset at `out` from the SRC `paths`; returns a BuildReport.
+
+    Labelled corpus clips get the `split_rule` split (corpus_splits); other clips the clip-id hash split."""
     if not (0 <= val_fraction and 0 <= test_fraction and val_fraction + test_fraction < 1):
         raise ValueError(f"val_fraction, test_fraction: must be >= 0 with a sum < 1, got {val_fraction}, "
                          f"{test_fraction}")
+    if split_rule not in corpus_splits.RULES:
+        raise ValueError(f"split_rule: must be one of {corpus_splits.RULES}, got {split_rule!r}")
     out = pathlib.Path(out)
     old = _check_output(out)
     old_clips = {clip["id"]: clip for clip in old["clips"] if clip["mirror_of"] is None} if old else {}
-    sources, skipped = discover.find_sources(paths, exclude=out)
-    plan = _plan(sources, old_clips, out, skipped, progress)
+    with tempfile.TemporaryDirectory(prefix="t2mjax-unpack-") as scratch:  # archive SRCs, until they are read
+        sources, skipped = discover.find_sources(paths, exclude=out, scratch=scratch)
+        plan = _plan(sources, old_clips, out, skipped, progress)
     kind, plan = _one_kind(plan, skipped)
     if strict and skipped:
         listing = "; ".join(f"{e['source']}: {e['reason']}: {e['detail']}" for e in skipped)
         raise DataBuildError(f"--strict: {len(skipped)} source(s) would be skipped: {listing}")
+    labelled = {item[0].clip_id: _labels(item) for item in plan if _labels(item) is not None}
+    labelled_splits = corpus_splits.corpus_split(labelled, split_rule, val_fraction, test_fraction, held_out_actor)
     new_features = _encode_new(plan, batch_size, progress)
 
-    clips, encoded, reused = _store_clips(plan, new_features, out, kind, mirror_clips, val_fraction, test_fraction)
+    clips, encoded, reused = _store_clips(plan, new_features, out, kind, mirror_clips, val_fraction, test_fraction,
+                                          labelled_splits)
     notes = []
     if mirror_clips and kind == records.HML263:
         notes.append("mirror: 263-d clips are not mirrored here (HumanML3D ships its mirrored copies as M*.npy)")
@@ -223,6 +275,9 @@ def build_dataset(paths, out, *, strict=False, mirror_clips=False, val_fraction=
     summary = {"clips": len(clips), "frames": frames, "hours": frames / fps / 3600 if fps else 0.0,
                "captions": sum(len(clip["captions"]) for clip in clips), "splits": splits,
                "skipped": len(skipped)}
+    if labelled:
+        summary["label_cells"] = _label_cells(clips)
+        notes.append(f"splits: {len(labelled)} labelled corpus clips split by {split_rule} (docs/DATA.md)")
     index = {"format": store.FORMAT, "version": store.VERSION, "encoding": ENCODING, "kind": kind, "fps": fps,
              "mirror": bool(mirror_clips), "summary": summary, "clips": clips, "skipped": skipped,
              "notes": notes}

@@ -25,7 +25,8 @@ def run_build(args):
 
     report = build.build_dataset(args.sources, args.out, strict=args.strict, mirror_clips=args.mirror,
                                  val_fraction=args.val_fraction, test_fraction=args.test_fraction,
-                                 batch_size=args.batch_size, progress=not args.quiet)
+                                 batch_size=args.batch_size, progress=not args.quiet, split_rule=args.split,
+                                 held_out_actor=args.held_out_actor)
     print("\n".join(report.summary_lines()))
     return 0
 
@@ -61,8 +62,9 @@ def add_data_commands(subparsers):
                                              "and inspect one (docs/DATA.md).")
     actions = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
     build = actions.add_parser("build", help="encode SRC folders/files into a dataset at --out",
-                               description="Read Kimodo clip folders, 369-d .npy/.npz, SOMA-30 .bvh and HumanML3D "
-                                           "trees; encode, index and store them. Sources whose hash is unchanged "
+                               description="Read Kimodo clip folders, 369-d .npy/.npz, SOMA-30 .bvh, HumanML3D "
+                                           "trees, the Bandai-Namco-2 corpus and tar archives of them; encode, "
+                                           "index and store them. Sources whose hash is unchanged "
                                            "since the last build are reused.")
     build.add_argument("sources", nargs="+", type=argtypes.existing_path, metavar="SRC",
                        help="folders or files to read")
@@ -73,6 +75,12 @@ def add_data_commands(subparsers):
                        help="share of clips put in val when the source gives no split (default 0.05)")
     build.add_argument("--test-fraction", type=_fraction, default=0.05,
                        help="share of clips put in test when the source gives no split (default 0.05)")
+    build.add_argument("--split", choices=("takes", "actors"), default="takes",
+                       help="labelled corpus clips (Bandai-Namco-2): hold out a share of the takes of every "
+                            "content x style cell (default), or every clip of one actor (docs/DATA.md)")
+    build.add_argument("--held-out-actor", type=int, choices=(0, 1, 2), default=2,
+                       help="with --split actors: the actor whose clips are the test split: 0 active/elderly/"
+                            "exhausted, 1 masculine/normal, 2 feminine/youthful (default)")
     build.add_argument("--batch-size", type=argtypes.positive_int, default=16,
                        help="clips per encoding batch (default 16)")
     build.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -31,9 +31,10 @@ BAD_SEGMENTS = "bad-segments"  # multi-prompt durations that do not tile the cli
 NOT_IN_SPLIT = "not-in-split"  # a HumanML3D clip listed in none of train/val/test.txt
 DUPLICATE_ID = "duplicate-id"  # a second source with a clip id already taken
 MIXED_KINDS = "mixed-kinds"  # a 263-d clip in a 369-d dataset or the other way round
+SYMLINK_LOOP = "symlink-loop"  # a link in a SRC folder that leads back into itself (or to itself)
 REASONS = (UNREADABLE, MISSING_KEY, BAD_SHAPE, WRONG_JOINT_COUNT, WRONG_FEATURE_WIDTH, WRONG_SKELETON, WRONG_FPS,
            UNKNOWN_UNITS, NON_FINITE, NOT_ROTATIONS, TOO_SHORT, BAD_META, MISSING_CAPTION, EMPTY_CAPTION, BAD_SEGMENTS,
-           NOT_IN_SPLIT, DUPLICATE_ID, MIXED_KINDS)
+           NOT_IN_SPLIT, DUPLICATE_ID, MIXED_KINDS, SYMLINK_LOOP)
 
 MIN_FRAMES = 2  # velocities need two frames
 
@@ -78,6 +79,7 @@ class RawClip:
     rotations: np.ndarray | None = None
     features: np.ndarray | None = None
     split: str | None = None
+    labels: dict | None = None  # a labelled corpus' clip labels (readers/bandai.py), kept in the index
 
     @property
     def num_frames(self):

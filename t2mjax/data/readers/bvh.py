@@ -61,7 +61,8 @@ def _global_rotations(local):
     return world
 
 
-def read_bvh(path):
+def read_motion(path):
+    """(joints [T, 30, 3] in m, global rotations [T, 30, 3, 3]) of a SOMA-30 BVH file (raises ClipSkipped)."""
     try:
         joints, local, names, parents, fps = bvh_io.read_bvh(path)
     except (OSError, UnicodeDecodeError, ValueError) as error:
@@ -73,6 +74,10 @@ def read_bvh(path):
     joints = joints[:, order]
     joints = joints / _unit_scale(joints, path.name)
     rotations = _global_rotations(local[:, order])
-    joints, rotations = checks.check_soma_arrays(joints, rotations, path.name)
+    return checks.check_soma_arrays(joints, rotations, path.name)
+
+
+def read_bvh(path):
+    joints, rotations = read_motion(path)
     return records.RawClip(records.SOMA369, kimodo.FPS, checks.sidecar_segments(path, len(joints), kimodo.FPS),
                            joints=joints, rotations=rotations)
