@@ -22,6 +22,7 @@ disagree with their rotations (e.g. features whose positions and rot6d were pred
 and write_bvh measures the difference and refuses above `tolerance_m` rather than change joints silently.
 """
 
+import dataclasses
 import os
 import tempfile
 
@@ -234,9 +235,6 @@ def _parse_hierarchy(tokens):
         for channel in own:
             if channel not in POSITION_CHANNELS + ROTATION_CHANNELS:
                 raise ValueError(f"{tokens.path}:{tokens.line()}: unknown channel {channel!r}")
-            if channel in POSITION_CHANNELS and parent >= 0:
-                raise ValueError(f"{tokens.path}:{tokens.line()}: position channels on non-root joint "
-                                 f"{names[index]} are not supported")
         channels.append(own)
         while True:
             word = tokens.next("JOINT, End Site or '}'")
@@ -257,13 +255,22 @@ def _parse_hierarchy(tokens):
     return names, parents, np.array(offsets, np.float64), channels
 
 
-def read_bvh(path):
-    """Read a BVH file: (joints [T, J, 3], local_rot_mats [T, J, 3, 3], names, parents, fps).
+@dataclasses.dataclass(frozen=True)
+class ParsedBvh:
+    """A BVH file as written: hierarchy, per-joint channel names, MOTION values [T, channels] (T may be 0)
+    and the frame time as read (may be 0: the caller decides what is valid)."""
 
-    Positions are in the file's own units (what write_bvh's `units` chose). Forward kinematics: the root at
-    OFFSET + its position channels, each child at parent + R_global[parent] @ OFFSET; rotation channels
-    multiply in the order listed. End Sites are parsed and not returned.
-    """
+    path: str
+    names: tuple
+    parents: tuple
+    offsets: np.ndarray
+    channels: tuple
+    motion: np.ndarray
+    frame_time: float
+
+
+def parse_bvh(path):
+    """Parse a BVH file without judging its frame count or frame time (ValueError on malformed text)."""
     tokens = _Tokens(path)
     names, parents, offsets, channels = _parse_hierarchy(tokens)
     tokens.expect("MOTION")
@@ -272,8 +279,8 @@ def read_bvh(path):
     tokens.expect("Frame")
     tokens.expect("Time:")
     frame_time = tokens.number("Frame Time")
-    if frame_count < 1 or not frame_time > 0:
-        raise ValueError(f"{tokens.path}: Frames must be >= 1 and Frame Time > 0, got {frame_count}, {frame_time}")
+    if frame_count < 0:
+        raise ValueError(f"{tokens.path}: Frames must be >= 0, got {frame_count}")
     width = sum(len(c) for c in channels)
     values = tokens.items[tokens.position:]
     if len(values) != frame_count * width:
@@ -283,28 +290,62 @@ def read_bvh(path):
         motion = np.array([float(token) for token, _ in values], np.float64).reshape(frame_count, width)
     except ValueError as error:
         raise ValueError(f"{tokens.path}: MOTION: {error}") from None
+    return ParsedBvh(tokens.path, tuple(names), tuple(parents), offsets, tuple(tuple(c) for c in channels), motion,
+                     frame_time)
 
-    joint_count = len(names)
+
+def local_transforms(parsed):
+    """(local_rot_mats [T, J, 3, 3], local_offsets [T, J, 3]) of a parsed file, in its own units.
+
+    A non-root joint's position channels (6-channel rigs) replace its OFFSET axis by axis, so its offset may
+    change per frame; the root's offset is OFFSET + its position channels. Rotation channels multiply in the
+    order listed.
+    """
+    frame_count, joint_count = len(parsed.motion), len(parsed.names)
     local = np.empty((frame_count, joint_count, 3, 3))
-    world_rot = np.empty_like(local)
-    joints = np.empty((frame_count, joint_count, 3))
+    offsets = np.empty((frame_count, joint_count, 3))
     column = 0
-    for index, own in enumerate(channels):
+    for index, own in enumerate(parsed.channels):
         rotation = np.broadcast_to(np.eye(3), (frame_count, 3, 3))
-        translation = np.zeros((frame_count, 3))
+        is_root = parsed.parents[index] < 0
+        position = np.zeros((frame_count, 3)) if is_root else np.tile(parsed.offsets[index], (frame_count, 1))
         for channel in own:
-            value = motion[:, column]
+            value = parsed.motion[:, column]
             column += 1
             if channel in POSITION_CHANNELS:
-                translation[:, _AXES[channel[0]]] = value
+                position[:, _AXES[channel[0]]] = value
             else:
                 rotation = rotation @ _axis_rotation(channel[0], np.radians(value))
         local[:, index] = rotation
-        parent = parents[index]
+        offsets[:, index] = parsed.offsets[index] + position if is_root else position
+    return local, offsets
+
+
+def chain_transforms(local_rot_mats, local_offsets, parents):
+    """(joints [T, J, 3], global_rot_mats [T, J, 3, 3]): each joint at parent + R_global[parent] @ offset,
+    the root at its offset; parents must precede their children (as in a BVH hierarchy)."""
+    joints = np.empty(local_offsets.shape)
+    world = np.empty(local_rot_mats.shape)
+    for index, parent in enumerate(parents):
         if parent < 0:
-            joints[:, index] = offsets[index] + translation
-            world_rot[:, index] = rotation
+            joints[:, index] = local_offsets[:, index]
+            world[:, index] = local_rot_mats[:, index]
         else:
-            joints[:, index] = joints[:, parent] + np.einsum("tab,b->ta", world_rot[:, parent], offsets[index])
-            world_rot[:, index] = world_rot[:, parent] @ rotation
-    return joints, local, tuple(names), tuple(parents), round(1.0 / frame_time, 6)
+            joints[:, index] = joints[:, parent] + np.einsum("tab,tb->ta", world[:, parent], local_offsets[:, index])
+            world[:, index] = world[:, parent] @ local_rot_mats[:, index]
+    return joints, world
+
+
+def read_bvh(path):
+    """Read a BVH file: (joints [T, J, 3], local_rot_mats [T, J, 3, 3], names, parents, fps).
+
+    Positions are in the file's own units (what write_bvh's `units` chose); forward kinematics as
+    local_transforms and chain_transforms say. End Sites are parsed and not returned.
+    """
+    parsed = parse_bvh(path)
+    if len(parsed.motion) < 1 or not parsed.frame_time > 0:
+        raise ValueError(f"{parsed.path}: Frames must be >= 1 and Frame Time > 0, got {len(parsed.motion)}, "
+                         f"{parsed.frame_time}")
+    local, offsets = local_transforms(parsed)
+    joints, _ = chain_transforms(local, offsets, parsed.parents)
+    return joints, local, parsed.names, parsed.parents, round(1.0 / parsed.frame_time, 6)

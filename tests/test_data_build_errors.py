@@ -82,11 +82,11 @@ def bad_tree(examples_dir, tmp_path_factory):
     text = (root / "renamed.bvh").read_text().replace("JOINT LeftEye", "JOINT LeftEyeball")
     (root / "renamed.bvh").write_text(text)
     (root / "renamed.txt").write_text("a person walks\n")
-    expected["renamed.bvh"] = records.WRONG_SKELETON
+    expected["renamed.bvh"] = records.UNMAPPED_RIG  # not all somaskel30 names, and no skeleton map matches
 
-    bvh.write_bvh(root / "fast.bvh", joints, rotations, fps=60)
-    (root / "fast.txt").write_text("a person walks\n")
-    expected["fast.bvh"] = records.WRONG_FPS
+    bvh.write_bvh(root / "slow.bvh", joints, rotations, fps=20)  # faster files are resampled, slower ones not
+    (root / "slow.txt").write_text("a person walks\n")
+    expected["slow.bvh"] = records.WRONG_FPS
 
     bvh.write_bvh(root / "inches.bvh", joints * 39.37, rotations, tolerance_m=None,
                   rest_joints=skeleton.rest_joints() * 39.37)
@@ -127,7 +127,7 @@ def test_strict_fails_and_writes_nothing(bad_tree, tmp_path, capsys):
         assert reason in str(raised.value)
     assert not (tmp_path / "strict").exists()
     assert cli.main(["data", "build", str(root), "--out", str(tmp_path / "strict"), "--strict", "--quiet"]) == 1
-    assert "wrong-skeleton" in capsys.readouterr().err
+    assert "unmapped-rig" in capsys.readouterr().err
     good = build.build_dataset([root / "good.npy"], tmp_path / "strict_good", strict=True)
     assert good.clips == 1 and good.skipped == []
 

@@ -19,7 +19,7 @@ BAD_SHAPE = "bad-shape"  # arrays of the wrong rank or mismatched frame counts
 WRONG_JOINT_COUNT = "wrong-joint-count"  # joints/rotations not over the 30 SOMA joints
 WRONG_FEATURE_WIDTH = "wrong-feature-width"  # features not [T, 369] (or [T, 263] in a HumanML3D tree)
 WRONG_SKELETON = "wrong-skeleton"  # BVH joint names or parents are not somaskel30's
-WRONG_FPS = "wrong-fps"  # frame rate other than the format's (30 fps SOMA, 20 fps HumanML3D)
+WRONG_FPS = "wrong-fps"  # a BVH below 30 fps (resampling only drops or blends frames, it does not invent them)
 UNKNOWN_UNITS = "unknown-units"  # BVH bone lengths match the rest pose neither in m nor in cm
 NON_FINITE = "non-finite"  # NaN or inf frames
 NOT_ROTATIONS = "not-rotations"  # global_rot_mats that are not rotation matrices
@@ -31,9 +31,12 @@ BAD_SEGMENTS = "bad-segments"  # multi-prompt durations that do not tile the cli
 NOT_IN_SPLIT = "not-in-split"  # a HumanML3D clip listed in none of train/val/test.txt
 DUPLICATE_ID = "duplicate-id"  # a second source with a clip id already taken
 MIXED_KINDS = "mixed-kinds"  # a 263-d clip in a 369-d dataset or the other way round
+BAD_FRAME_TIME = "bad-frame-time"  # a BVH Frame Time that is not a finite number > 0
+UNMAPPED_RIG = "unmapped-rig"  # a BVH of another skeleton that no skeleton map matches
+MAP_MISMATCH = "map-mismatch"  # the BVH's skeleton map names joints the file lacks
 REASONS = (UNREADABLE, MISSING_KEY, BAD_SHAPE, WRONG_JOINT_COUNT, WRONG_FEATURE_WIDTH, WRONG_SKELETON, WRONG_FPS,
            UNKNOWN_UNITS, NON_FINITE, NOT_ROTATIONS, TOO_SHORT, BAD_META, MISSING_CAPTION, EMPTY_CAPTION, BAD_SEGMENTS,
-           NOT_IN_SPLIT, DUPLICATE_ID, MIXED_KINDS)
+           NOT_IN_SPLIT, DUPLICATE_ID, MIXED_KINDS, BAD_FRAME_TIME, UNMAPPED_RIG, MAP_MISMATCH)
 
 MIN_FRAMES = 2  # velocities need two frames
 

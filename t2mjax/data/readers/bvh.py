@@ -1,22 +1,23 @@
-"""SOMA-30 BVH files (as t2mjax.bvh writes them, or any BVH of the same skeleton), captions in sidecars.
+"""BVH files, captions in sidecars: SOMA-30 files (as t2mjax.bvh writes them, or any BVH of the same skeleton)
+and, through t2mjax.data.retarget, files of any rig a skeleton map covers.
 
 Axis letters: T frames, J joints (30).
-Joints are matched by name, so the file may list them in any order; every somaskel30 joint must be there
-with its somaskel30 parent, and no other joint (another skeleton is WRONG_SKELETON). Units: metres or
-centimetres, told apart by the bone lengths against the shipped rest pose. Global rotations are the
-products of the local ones along the chain.
+A file that has every somaskel30 joint name is read as SOMA-30: joints are matched by name, so the file may list
+them in any order; every joint must keep its somaskel30 parent, and no other joint may be there
+(WRONG_SKELETON). Units: metres or centimetres, told apart by the bone lengths against the shipped rest pose.
+Global rotations are the products of the local ones along the chain. Any other file is retargeted
+(docs/RETARGET.md). Files faster than 30 fps are resampled to 30 fps (t2mjax.data.resample).
 """
 
 import numpy as np
 
 from t2mjax import bvh as bvh_io
 from t2mjax import skeleton
-from t2mjax.data import records
+from t2mjax.data import records, resample, retarget
 from t2mjax.data.readers import checks, kimodo
 
 UNIT_SCALES = {"m": 1.0, "cm": 100.0}
 UNIT_TOLERANCE = 0.05  # relative: a bone-length ratio within 5 % of 1 (m) or 100 (cm)
-FPS_TOLERANCE = 1e-3
 
 
 def _match_joints(names, parents, where):
@@ -54,25 +55,26 @@ def _unit_scale(joints, where):
                                                      f"1 (m) or 100 (cm)")
 
 
-def _global_rotations(local):
-    world = np.empty_like(local)
-    for joint, parent in enumerate(skeleton.PARENTS):
-        world[:, joint] = local[:, joint] if parent < 0 else world[:, parent] @ local[:, joint]
-    return world
+def _read_soma(parsed, where):
+    """posed_joints [T, 30, 3] (m) and global_rot_mats of a somaskel30 file, at 30 fps."""
+    order = _match_joints(list(parsed.names), list(parsed.parents), where)
+    checks.check_bvh_motion(parsed, where, kimodo.FPS)
+    local, offsets = bvh_io.local_transforms(parsed)
+    local, offsets = resample.resample_local(local, offsets, 1.0 / parsed.frame_time, kimodo.FPS)
+    joints, rotations = bvh_io.chain_transforms(local, offsets, parsed.parents)
+    joints = joints[:, order]
+    return joints / _unit_scale(joints, where), rotations[:, order]
 
 
 def read_bvh(path):
     try:
-        joints, local, names, parents, fps = bvh_io.read_bvh(path)
+        parsed = bvh_io.parse_bvh(path)
     except (OSError, UnicodeDecodeError, ValueError) as error:
         raise records.ClipSkipped(records.UNREADABLE, f"{path.name}: not a readable BVH ({error})") from None
-    order = _match_joints(list(names), list(parents), path.name)
-    if abs(fps - kimodo.FPS) > FPS_TOLERANCE:
-        raise records.ClipSkipped(records.WRONG_FPS, f"{path.name}: {fps:g} fps; SOMA clips are {kimodo.FPS:g} fps "
-                                                     f"(resampling is not supported)")
-    joints = joints[:, order]
-    joints = joints / _unit_scale(joints, path.name)
-    rotations = _global_rotations(local[:, order])
+    if set(skeleton.JOINT_NAMES) <= set(parsed.names):
+        joints, rotations = _read_soma(parsed, path.name)
+    else:
+        joints, rotations, _ = retarget.retarget_parsed(parsed, path)
     joints, rotations = checks.check_soma_arrays(joints, rotations, path.name)
     return records.RawClip(records.SOMA369, kimodo.FPS, checks.sidecar_segments(path, len(joints), kimodo.FPS),
                            joints=joints, rotations=rotations)

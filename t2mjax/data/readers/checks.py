@@ -156,3 +156,16 @@ def sidecar_segments(path, num_frames, fps):
 def sidecar_files(path):
     """The caption file sidecar_segments reads, as a list (for hashing the source)."""
     return [p for p in (path.with_suffix(".json"), path.with_suffix(".txt")) if p.is_file()][:1]
+
+
+def check_bvh_motion(parsed, where, min_fps):
+    """A parsed BVH's MOTION (t2mjax.bvh.ParsedBvh): enough frames, a usable Frame Time, finite values."""
+    check_frames(len(parsed.motion), where)
+    frame_time = parsed.frame_time
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise records.ClipSkipped(records.BAD_FRAME_TIME, f"{where}: Frame Time is {frame_time!r}, must be a "
+                                                          f"number of seconds > 0")
+    if 1.0 / frame_time < min_fps * (1 - 1e-4):
+        raise records.ClipSkipped(records.WRONG_FPS, f"{where}: {1.0 / frame_time:g} fps, below {min_fps:g} fps "
+                                                     f"(faster files are resampled, slower ones are not)")
+    check_finite(parsed.motion, f"{where} MOTION")
