@@ -11,7 +11,7 @@ then grounding.
 import numpy as np
 
 from t2mjax import bvh as bvh_io
-from t2mjax import kinematics, skeleton
+from t2mjax import skeleton
 from t2mjax.data import resample
 from t2mjax.data.retarget import alignment, skeleton_map as maps
 
@@ -79,6 +79,18 @@ def soma_rotations(skeleton_map, source_world, names, alignment_by_joint):
     return rotations
 
 
+def soma_joints(global_rot_mats, pelvis):
+    """posed_joints [T, 30, 3]: forward kinematics of SOMA-30's rest offsets (t2mjax.kinematics' convention), in
+    numpy through t2mjax.bvh's chain, so that clips of every length share one code path without compiling."""
+    parents = np.array(skeleton.PARENTS)
+    local = np.concatenate([global_rot_mats[:, :1], np.swapaxes(global_rot_mats[:, parents[1:]], -1, -2)
+                            @ global_rot_mats[:, 1:]], axis=1)
+    offsets = np.repeat(skeleton.bone_offsets(skeleton.rest_joints()).astype(np.float64)[None], len(pelvis), axis=0)
+    offsets[:, 0] = pelvis
+    joints, _ = bvh_io.chain_transforms(local, offsets, skeleton.PARENTS)
+    return joints
+
+
 def ground_offset(joints):
     """Height to add so that the clip's planted toes sit at PLANTED_TOE_HEIGHT (median over planted frames)."""
     toes = joints[:, list(skeleton.TOE_JOINTS)]
@@ -99,7 +111,7 @@ def retarget(parsed, skeleton_map):
     rotations = soma_rotations(skeleton_map, source_world, names, alignment_by_joint)
     pelvis = source_joints[:, names.index(skeleton_map.sources[skeleton.JOINT_NAMES[skeleton.PELVIS]])]
     pelvis = pelvis * leg_scale(skeleton_map, parsed)
-    joints = np.asarray(kinematics.joints_from_rotations(rotations, pelvis, skeleton.rest_joints()), np.float64)
+    joints = soma_joints(rotations, pelvis)
     if skeleton_map.ground == maps.GROUND_PLANTED_TOES and len(joints) >= 2:
         joints[..., 1] += ground_offset(joints)
     return joints, rotations
