@@ -162,3 +162,19 @@ def test_reader_reports_truncated_motion(tmp_path):
     path.write_text("\n".join(text[:-1]) + "\n")
     with pytest.raises(ValueError, match=r"MOTION holds .* expected Frames x channels = 3 x 93"):
         bvh.read_bvh(path)
+
+
+def test_position_channels_of_a_child_replace_its_offset(tmp_path):
+    """6-channel joints (the Bandai-Namco rig): a child's position channels are its offset, not added to it."""
+    path = tmp_path / "six.bvh"
+    path.write_text("\n".join([
+        "HIERARCHY", "ROOT world", "{", "OFFSET 1 0 0", "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+        "JOINT pelvis", "{", "OFFSET 50 60 70", "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
+        "JOINT spine", "{", "OFFSET 0 10 0", "CHANNELS 3 Zrotation Xrotation Yrotation",
+        "End Site", "{", "OFFSET 0 0 0", "}", "}", "}", "}",
+        "MOTION", "Frames: 1", "Frame Time: 0.0166667",
+        "2 0 0 90 0 0  0 5 0 0 0 0  0 0 0"]) + "\n")
+    joints, _, names, parents, fps = bvh.read_bvh(path)
+    assert names == ("world", "pelvis", "spine") and parents == (-1, 0, 1) and abs(fps - 60) < 1e-3
+    # world at OFFSET + channels = (3, 0, 0), turned 90 deg about Z; pelvis 5 along the world's local Y = -X.
+    np.testing.assert_allclose(joints[0], [[3, 0, 0], [-2, 0, 0], [-12, 0, 0]], atol=1e-9)
