@@ -20,6 +20,9 @@ rest offsets makes of them. For the shared clips FK reproduces posed_joints to 5
 re-read from a written file match posed_joints to 2.1e-6 m (6 decimals of text, float32 kinematics); for positions that
 disagree with their rotations (e.g. features whose positions and rot6d were predicted separately) it does not,
 and write_bvh measures the difference and refuses above `tolerance_m` rather than change joints silently.
+
+Reading takes any rig (parse_bvh, then local_transforms and chain_transforms): rotation channels in any order,
+and position channels on non-root joints (6-channel rigs), which replace that joint's OFFSET.
 """
 
 import dataclasses
