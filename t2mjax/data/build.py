@@ -19,7 +19,7 @@ from t2mjax.data import corpus_splits, encode, label_captions, mirror, records, 
 from t2mjax.data.readers import bandai, discover, humanml3d
 
 # Part of every cache key: change it whenever the bytes an unchanged source encodes to would change.
-ENCODING = "soma369: kimodo smoother with final pass, contacts by rule; hml263: as read"
+ENCODING = "soma369: kimodo smoother with final pass (banded x-update), contacts by rule; hml263: as read"
 MIRROR_SUFFIX = "@mirror"
 DEFAULT_VAL_FRACTION = DEFAULT_TEST_FRACTION = 0.05
 
