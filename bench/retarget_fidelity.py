@@ -9,6 +9,10 @@ FootSkateFromHeight; t2mjax.metrics.foot_skate_from_height), travel speed (pelvi
 0.5 s, over the duration), turn (heading change, first to last frame; positive = to the left).
 
     .venv/bin/python -m bench.retarget_fidelity [--source DIR] [--out bench/results/retarget_fidelity]
+
+The whole corpus: unpack ../shared/data/bandai-namco-2/Bandai-Namco-Research-Motiondataset-2.tar.xz under /tmp
+(never into the repository), then --source /tmp/.../Bandai-Namco-Research-Motiondataset-2/data
+--out bench/results/retarget_corpus (about 9 minutes on 2 shared cores).
 """
 
 import argparse
@@ -100,7 +104,9 @@ def _mean(rows, key):
 def summarise(by_content, kimodo, bones, seconds, source):
     lines = [f"# Retarget fidelity and plausibility ({source})", "",
              "`.venv/bin/python -m bench.retarget_fidelity" + ("" if source == "sample" else f" --source {source}") + "`",
-             "(bench/retarget_fidelity.py; docs/RETARGET.md). "
+             + ("" if source == "sample" else " (the archive unpacked first: `tar -xJf ../shared/data/bandai-namco-2/"
+                                                "Bandai-Namco-Research-Motiondataset-2.tar.xz -C /tmp/retarget_bandai`)")
+             + " (bench/retarget_fidelity.py; docs/RETARGET.md). "
              f"{sum(len(r) for r in by_content.values())} clips retargeted in {seconds:.0f} s.", ""]
     lines += ["## Plausibility per content (means over clips) against the 8 shared Kimodo clips", "",
               "| content | clips | frames | bone err (m, max) | pelvis median (m) | pelvis min-max (m) | planted toe (m) "

@@ -87,11 +87,11 @@ def rest_alignment(skeleton_map, zero_pose, names):
             if np.linalg.norm(bone) > 1e-9:
                 sources.append(bone)
                 targets.append(rest[descendant] - rest[joint])
-        bones = len(sources)
+        spread = len(sources) >= 2 and max(np.linalg.norm(np.cross(_unit(sources[0]), _unit(s))) for s in sources[1:])
         for local, soma in skeleton_map.axes[soma_name]:
             sources.append(skeleton_map.to_soma @ local)
             targets.append(soma)
-        if bones >= 2:
+        if spread and spread > PARALLEL:  # bones in two directions or more fix the whole rotation
             alignment[joint] = _kabsch(sources, targets)
         else:
             alignment[joint] = _two_directions(sources, targets, where)

@@ -158,11 +158,24 @@ def load_map(path):
     return _load_cached(str(path), stat.st_mtime_ns, stat.st_size)
 
 
+@functools.lru_cache(maxsize=256)
+def _maps_in(directory, modified_ns):
+    # Cached per folder state: a corpus folder holds thousands of BVH files, each asking for the same maps.
+    return tuple(sorted(pathlib.Path(directory).glob(f"*{SUFFIX}")))
+
+
+def _maps_in_folder(directory):
+    try:
+        return _maps_in(str(directory), directory.stat().st_mtime_ns)
+    except OSError:  # an unreadable folder above the data holds no map we could use
+        return ()
+
+
 def candidate_files(bvh_path):
     """Map files a BVH may use: those beside it or in a folder above it (nearest first), then the shipped ones."""
     folder = pathlib.Path(bvh_path).resolve().parent
-    local = [file for directory in (folder, *folder.parents) for file in sorted(directory.glob(f"*{SUFFIX}"))]
-    return local + sorted(SHIPPED_DIR.glob(f"*{SUFFIX}"))
+    local = [file for directory in (folder, *folder.parents) for file in _maps_in_folder(directory)]
+    return local + list(_maps_in_folder(SHIPPED_DIR))
 
 
 def find_map(names, bvh_path):
