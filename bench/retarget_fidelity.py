@@ -32,6 +32,7 @@ SAMPLE = REPO.parent / "shared" / "data" / "bandai-namco-2" / "sample" / "data"
 KIMODO = REPO.parent / "shared" / "data" / "kimodo-soma30-examples"
 NAME = re.compile(r"dataset-2_(?P<content>[a-z-]+)_(?P<style>[a-z]+)_(?P<take>\d+)\.bvh$")
 PATH_STEP = 15  # frames between the samples of the pelvis path (0.5 s): ignores the sway of each step
+REST_LENGTHS = skeleton.bone_lengths(skeleton.rest_joints().astype(np.float64))
 BUCKET = 256  # jnp metrics get clips padded to a multiple of this, so they compile once per bucket, not per length
 
 
@@ -54,7 +55,7 @@ def plausibility(joints):
     planted = planted_toe_heights(joints)
     return {
         "frames": len(joints),
-        "bone_error_m": float(np.abs(skeleton.bone_lengths(joints) - skeleton.bone_lengths(skeleton.rest_joints())).max()),
+        "bone_error_m": float(np.abs(skeleton.bone_lengths(joints) - REST_LENGTHS).max()),
         "pelvis_median_m": float(np.median(joints[:, 0, 1])),
         "pelvis_min_m": float(joints[:, 0, 1].min()),
         "pelvis_max_m": float(joints[:, 0, 1].max()),
@@ -89,7 +90,8 @@ def measure(path, rig_map):
     row = plausibility(joints)
     row["angles"] = fidelity.direction_angles(joints, placed, fidelity.mapped_bones(rig_map))
     frames = len(joints)
-    row["heading_error_deg"] = float(np.abs(fidelity.heading_difference(_padded(joints), _padded(placed))[:frames]).max())
+    heading_error = fidelity.heading_difference(_padded(joints), _padded(placed))[:frames]
+    row["heading_error_deg"] = float(np.abs(heading_error).max())
     source_heading = np.unwrap(np.asarray(motion.heading_from_joints(_padded(placed)))[:frames])
     row["source_turn_deg"] = float(np.degrees(source_heading[-1] - source_heading[0]))
     row["left_hand_range_m"], row["right_hand_range_m"] = hand_activity(joints)
@@ -102,12 +104,12 @@ def _mean(rows, key):
 
 
 def summarise(by_content, kimodo, bones, seconds, source):
-    lines = [f"# Retarget fidelity and plausibility ({source})", "",
-             "`.venv/bin/python -m bench.retarget_fidelity" + ("" if source == "sample" else f" --source {source}") + "`",
-             + ("" if source == "sample" else " (the archive unpacked first: `tar -xJf ../shared/data/bandai-namco-2/"
-                                                "Bandai-Namco-Research-Motiondataset-2.tar.xz -C /tmp/retarget_bandai`)")
-             + " (bench/retarget_fidelity.py; docs/RETARGET.md). "
-             f"{sum(len(r) for r in by_content.values())} clips retargeted in {seconds:.0f} s.", ""]
+    command = "`.venv/bin/python -m bench.retarget_fidelity" + ("" if source == "sample" else f" --source {source}") + "`"
+    unpack = "" if source == "sample" else ("(the archive unpacked first: `tar -xJf ../shared/data/bandai-namco-2/"
+                                            "Bandai-Namco-Research-Motiondataset-2.tar.xz -C /tmp/retarget_bandai`) ")
+    clips = sum(len(rows) for rows in by_content.values())
+    lines = [f"# Retarget fidelity and plausibility ({source})", "", command,
+             f"{unpack}(bench/retarget_fidelity.py; docs/RETARGET.md). {clips} clips retargeted in {seconds:.0f} s.", ""]
     lines += ["## Plausibility per content (means over clips) against the 8 shared Kimodo clips", "",
               "| content | clips | frames | bone err (m, max) | pelvis median (m) | pelvis min-max (m) | planted toe (m) "
               "| skate from height (cm/s) | speed (m/s) | turn (deg) | source turn (deg) |", "|---|" + "---|" * 10]
@@ -116,7 +118,8 @@ def summarise(by_content, kimodo, bones, seconds, source):
                      f"{max(r['bone_error_m'] for r in rows):.1e} | {_mean(rows, 'pelvis_median_m'):.3f} | "
                      f"{min(r['pelvis_min_m'] for r in rows):.2f}-{max(r['pelvis_max_m'] for r in rows):.2f} | "
                      f"{_mean(rows, 'planted_toe_m'):.4f} | {_mean(rows, 'skate_cm_s'):.1f} | "
-                     f"{_mean(rows, 'speed_m_s'):.2f} | {_mean(rows, 'turn_deg'):+.0f} | {_mean(rows, 'source_turn_deg'):+.0f} |")
+                     f"{_mean(rows, 'speed_m_s'):.2f} | {_mean(rows, 'turn_deg'):+.0f} | "
+                     f"{_mean(rows, 'source_turn_deg'):+.0f} |")
     lines.append(f"| **Kimodo clips** | {len(kimodo)} | {sum(r['frames'] for r in kimodo)} | "
                  f"{max(r['bone_error_m'] for r in kimodo):.1e} | {_mean(kimodo, 'pelvis_median_m'):.3f} | "
                  f"{min(r['pelvis_min_m'] for r in kimodo):.2f}-{max(r['pelvis_max_m'] for r in kimodo):.2f} | "
@@ -124,7 +127,8 @@ def summarise(by_content, kimodo, bones, seconds, source):
                  f"{_mean(kimodo, 'speed_m_s'):.2f} | {_mean(kimodo, 'turn_deg'):+.0f} | - |")
     all_rows = [row for rows in by_content.values() for row in rows]
     stacked = np.concatenate([row["angles"] for row in all_rows])
-    lines += ["", "## Fidelity: angle between retarget and source bone directions (degrees, all frames of all clips)", "",
+    lines += ["", "## Fidelity: angle between retarget and source bone directions (degrees, all frames of all clips)",
+              "",
               "A bone whose max equals its mean is off by a constant: the two rigs' rest shapes differ there (where "
               "the pelvis and the chest fit several bones at once, by least squares); limbs follow exactly.", "",
               "| bone | mean | max |", "|---|---|---|"]

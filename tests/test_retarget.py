@@ -65,7 +65,8 @@ def test_test_rig_retargets_to_the_equivalent_soma_motion(rig_pair):
     rest = skeleton.rest_joints().astype(np.float64)
     rest_bones = (rest[1:] - rest[list(skeleton.PARENTS[1:])]) @ retarget_rig.FILE_FROM_SOMA.T
     zero_bones = parsed.offsets[2:]  # the rig's joints after its world root and pelvis, in SOMA order
-    cos = (rest_bones * zero_bones).sum(-1) / (np.linalg.norm(rest_bones, axis=-1) * np.linalg.norm(zero_bones, axis=-1))
+    lengths = np.linalg.norm(rest_bones, axis=-1) * np.linalg.norm(zero_bones, axis=-1)
+    cos = (rest_bones * zero_bones).sum(-1) / lengths
     assert (cos < 0.5).sum() >= 15
 
 
@@ -79,8 +80,9 @@ def test_planted_toes_grounding_lifts_a_sunken_clip(rig_pair, tmp_path):
     assert planted.size > 10
     assert abs(np.median(planted) - 0.0302) < 1e-4
     # Only heights moved: the same clip, lifted or lowered as a whole.
-    offset = joints[..., 1] - bvh_reader.read_bvh(soma_path).joints[..., 1]
-    assert np.ptp(offset) < 1e-5 and np.abs(joints[..., [0, 2]] - bvh_reader.read_bvh(soma_path).joints[..., [0, 2]]).max() < 1e-3
+    soma = bvh_reader.read_bvh(soma_path).joints
+    assert np.ptp(joints[..., 1] - soma[..., 1]) < 1e-5
+    assert np.abs(joints[..., [0, 2]] - soma[..., [0, 2]]).max() < 1e-3
 
 
 def _reason(path):

@@ -21,7 +21,8 @@ def _write(tmp_path, data):
 
 def test_the_shipped_map_loads():
     rig_map = skeleton_map.load_map(skeleton_map.SHIPPED_DIR / "bandai-namco-2.skeleton-map.json")
-    assert rig_map.units_per_metre == 100 and len(rig_map.sources) == 21 and len(rig_map.rigid) == 9  # all but joint_Root
+    # Every joint but joint_Root drives one; the jaw, eyes, finger ends, Spine1 and Neck2 are rigid.
+    assert rig_map.units_per_metre == 100 and len(rig_map.sources) == 21 and len(rig_map.rigid) == 9
     assert "joint_Root" not in rig_map.source_joints()
 
 
@@ -36,7 +37,8 @@ def test_the_shipped_map_loads():
     (lambda m: m["joints"].update(Neck2={"between": ["Neck1", "Head"], "weight": 1.5}), r"joints.Neck2.weight"),
     (lambda m: m["joints"].update(Hips={"rigid": True}), r"joints.Hips: the pelvis must be driven"),
     (lambda m: m["joints"].update(Jaw={"source": "pelvis"}), r"drive several"),
-    (lambda m: m["joints"].update(Jaw={"rigid": True, "source": "jaw"}), r"joints.Jaw: must be an object with exactly one"),
+    (lambda m: m["joints"].update(Jaw={"rigid": True, "source": "jaw"}),
+     r"joints.Jaw: must be an object with exactly one"),
 ])
 def test_a_bad_map_names_the_field_and_the_rule(tmp_path, change, message):
     data = retarget_rig.skeleton_map(retarget_rig.joint_orients())

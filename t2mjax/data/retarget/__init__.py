@@ -30,5 +30,6 @@ def read_foreign_bvh(path):
     try:
         parsed = bvh_io.parse_bvh(path)
     except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise records.ClipSkipped(records.UNREADABLE, f"{pathlib.Path(path).name}: not a readable BVH ({error})") from None
+        where = pathlib.Path(path).name
+        raise records.ClipSkipped(records.UNREADABLE, f"{where}: not a readable BVH ({error})") from None
     return retarget_parsed(parsed, path)

@@ -83,7 +83,8 @@ def rest_alignment(skeleton_map, zero_pose, names):
         where = f"{skeleton_map.path}: joints.{soma_name}"
         sources, targets = [], []
         for descendant in driven_descendants(skeleton_map, joint):
-            bone = zero_pose[index[skeleton_map.sources[skeleton.JOINT_NAMES[descendant]]]] - zero_pose[index[source_name]]
+            descendant_source = skeleton_map.sources[skeleton.JOINT_NAMES[descendant]]
+            bone = zero_pose[index[descendant_source]] - zero_pose[index[source_name]]
             if np.linalg.norm(bone) > 1e-9:
                 sources.append(bone)
                 targets.append(rest[descendant] - rest[joint])

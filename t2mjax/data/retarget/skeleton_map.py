@@ -96,8 +96,9 @@ def _parse(data, path):
     joints = data.get("joints")
     if not isinstance(joints, dict) or set(joints) != set(skeleton.JOINT_NAMES):
         given = set(joints) if isinstance(joints, dict) else set()
-        _fail(path, "joints", f"must have one entry per SOMA-30 joint; missing "
-                              f"{[n for n in skeleton.JOINT_NAMES if n not in given]}, unknown {sorted(given - set(skeleton.JOINT_NAMES))}")
+        missing = [n for n in skeleton.JOINT_NAMES if n not in given]
+        _fail(path, "joints", f"must have one entry per SOMA-30 joint; missing {missing}, unknown "
+                              f"{sorted(given - set(skeleton.JOINT_NAMES))}")
     sources, axes, between, rigid = {}, {}, {}, set()
     for name in skeleton.JOINT_NAMES:
         entry, field = joints[name], f"joints.{name}"
