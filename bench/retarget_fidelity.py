@@ -23,6 +23,7 @@ import re
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from t2mjax import angles, bvh, metrics, motion, skeleton
 from t2mjax.data.retarget import fidelity, skeleton_map, transfer
@@ -67,12 +68,21 @@ def plausibility(joints):
     }
 
 
+def local_rotation_vectors(global_rot_mats):
+    """[T, 30, 3] rotation vectors (degrees) of the parent-relative rotations: the axis a joint turns about."""
+    parents = np.array(skeleton.PARENTS)
+    local = np.concatenate([global_rot_mats[:, :1], np.swapaxes(global_rot_mats[:, parents[1:]], -1, -2)
+                            @ global_rot_mats[:, 1:]], axis=1)
+    return np.degrees(Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec()).reshape(len(local), -1, 3)
+
+
 def kimodo_levels():
     rows = []
     for folder in sorted(KIMODO.iterdir()):
         if (folder / "motion.npz").is_file():
             with np.load(folder / "motion.npz") as data:
                 rows.append(plausibility(data["posed_joints"].astype(np.float64)))
+                rows[-1]["rotvec_sum"] = local_rotation_vectors(data["global_rot_mats"].astype(np.float64)).sum(0)
     return rows
 
 
@@ -84,7 +94,7 @@ def hand_activity(joints):
 
 def measure(path, rig_map):
     parsed = bvh.parse_bvh(path)
-    joints, _ = transfer.retarget(parsed, rig_map)
+    joints, rotations = transfer.retarget(parsed, rig_map)
     source, _ = transfer.source_motion(parsed, rig_map)
     placed = fidelity.source_on_soma(source, list(parsed.names), rig_map)
     row = plausibility(joints)
@@ -95,12 +105,17 @@ def measure(path, rig_map):
     source_heading = np.unwrap(np.asarray(motion.heading_from_joints(_padded(placed)))[:frames])
     row["source_turn_deg"] = float(np.degrees(source_heading[-1] - source_heading[0]))
     row["left_hand_range_m"], row["right_hand_range_m"] = hand_activity(joints)
+    row["rotvec_sum"] = local_rotation_vectors(rotations).sum(0)
     return row
 
 
 def _mean(rows, key):
     values = np.array([row[key] for row in rows], np.float64)
     return float(np.nanmean(values))
+
+
+def _vector(values):
+    return "(" + ", ".join(f"{v:+.0f}" for v in values + 0.0) + ")"
 
 
 def summarise(by_content, kimodo, bones, seconds, source):
@@ -138,6 +153,16 @@ def summarise(by_content, kimodo, bones, seconds, source):
     heading = max(row["heading_error_deg"] for row in all_rows)
     lines += ["", f"Heading (369 convention, from the hip joints) vs the source's: max |difference| over all frames "
                   f"{heading:.3f} deg (must be < 2).", ""]
+    kimodo_rotvec = sum(row["rotvec_sum"] for row in kimodo) / sum(row["frames"] for row in kimodo)
+    retarget_rotvec = sum(row["rotvec_sum"] for row in all_rows) / sum(row["frames"] for row in all_rows)
+    lines += ["## Joint axes: mean local rotation vector (degrees; x left, y up, z forward in the parent's rest frame)",
+              "", "A declared axis a quarter or half turn off would show here as a hinge turning about the wrong axis "
+              "(the knee must bend about x, the elbow about y). Retarget: every clip above; Kimodo: the 8 clips.", "",
+              "| joint | Kimodo | retarget |", "|---|---|---|"]
+    for joint in range(1, skeleton.NUM_JOINTS):
+        lines.append(f"| {skeleton.JOINT_NAMES[joint]} | {_vector(kimodo_rotvec[joint])} | "
+                     f"{_vector(retarget_rotvec[joint])} |")
+    lines.append("")
     lines += ["## Left stays left: height range of each hand (m), one-hand gestures", "",
               "| content | clips | LeftHand | RightHand |", "|---|---|---|---|"]
     for content, rows in sorted(by_content.items()):
@@ -169,9 +194,10 @@ def main(argv=None):
     lines = summarise(by_content, kimodo, fidelity.mapped_bones(rig_map), seconds, source)
     out = pathlib.Path(args.out)
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    summary = {content: {key: _mean(rows, key) for key in rows[0] if key != "angles"} | {"clips": len(rows)}
+    arrays = ("angles", "rotvec_sum")
+    summary = {content: {key: _mean(rows, key) for key in rows[0] if key not in arrays} | {"clips": len(rows)}
                for content, rows in by_content.items()}
-    summary["kimodo"] = {key: _mean(kimodo, key) for key in kimodo[0]} | {"clips": len(kimodo)}
+    summary["kimodo"] = {key: _mean(kimodo, key) for key in kimodo[0] if key not in arrays} | {"clips": len(kimodo)}
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1) + "\n")
     print("\n".join(lines))
 
