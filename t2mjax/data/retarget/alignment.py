@@ -53,6 +53,11 @@ def _kabsch(sources, targets):
     return vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
 
 
+def _spans_two_directions(vectors):
+    """True when some vector is not parallel to the first: then the bones alone fix the whole rotation."""
+    return any(np.linalg.norm(np.cross(_unit(vectors[0]), _unit(v))) > PARALLEL for v in vectors[1:])
+
+
 def _frame(first, second):
     e1 = _unit(first)
     e2 = _unit(second - (second @ e1) * e1)
@@ -88,11 +93,11 @@ def rest_alignment(skeleton_map, zero_pose, names):
             if np.linalg.norm(bone) > 1e-9:
                 sources.append(bone)
                 targets.append(rest[descendant] - rest[joint])
-        spread = len(sources) >= 2 and max(np.linalg.norm(np.cross(_unit(sources[0]), _unit(s))) for s in sources[1:])
+        bones_fix_it = _spans_two_directions(sources)
         for local, soma in skeleton_map.axes[soma_name]:
             sources.append(skeleton_map.to_soma @ local)
             targets.append(soma)
-        if spread and spread > PARALLEL:  # bones in two directions or more fix the whole rotation
+        if bones_fix_it:
             alignment[joint] = _kabsch(sources, targets)
         else:
             alignment[joint] = _two_directions(sources, targets, where)
