@@ -9,6 +9,10 @@ FootSkateFromHeight; t2mjax.metrics.foot_skate_from_height), travel speed (pelvi
 0.5 s, over the duration), turn (heading change, first to last frame; positive = to the left).
 
     .venv/bin/python -m bench.retarget_fidelity [--source DIR] [--out bench/results/retarget_fidelity]
+
+The whole corpus: unpack ../shared/data/bandai-namco-2/Bandai-Namco-Research-Motiondataset-2.tar.xz under /tmp
+(never into the repository), then --source /tmp/.../Bandai-Namco-Research-Motiondataset-2/data
+--out bench/results/retarget_corpus (about 9 minutes on 2 shared cores).
 """
 
 import argparse
@@ -19,6 +23,7 @@ import re
 import time
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from t2mjax import angles, bvh, metrics, motion, skeleton
 from t2mjax.data.retarget import fidelity, skeleton_map, transfer
@@ -28,6 +33,7 @@ SAMPLE = REPO.parent / "shared" / "data" / "bandai-namco-2" / "sample" / "data"
 KIMODO = REPO.parent / "shared" / "data" / "kimodo-soma30-examples"
 NAME = re.compile(r"dataset-2_(?P<content>[a-z-]+)_(?P<style>[a-z]+)_(?P<take>\d+)\.bvh$")
 PATH_STEP = 15  # frames between the samples of the pelvis path (0.5 s): ignores the sway of each step
+REST_LENGTHS = skeleton.bone_lengths(skeleton.rest_joints().astype(np.float64))
 BUCKET = 256  # jnp metrics get clips padded to a multiple of this, so they compile once per bucket, not per length
 
 
@@ -50,7 +56,7 @@ def plausibility(joints):
     planted = planted_toe_heights(joints)
     return {
         "frames": len(joints),
-        "bone_error_m": float(np.abs(skeleton.bone_lengths(joints) - skeleton.bone_lengths(skeleton.rest_joints())).max()),
+        "bone_error_m": float(np.abs(skeleton.bone_lengths(joints) - REST_LENGTHS).max()),
         "pelvis_median_m": float(np.median(joints[:, 0, 1])),
         "pelvis_min_m": float(joints[:, 0, 1].min()),
         "pelvis_max_m": float(joints[:, 0, 1].max()),
@@ -62,12 +68,21 @@ def plausibility(joints):
     }
 
 
+def local_rotation_vectors(global_rot_mats):
+    """[T, 30, 3] rotation vectors (degrees) of the parent-relative rotations: the axis a joint turns about."""
+    parents = np.array(skeleton.PARENTS)
+    local = np.concatenate([global_rot_mats[:, :1], np.swapaxes(global_rot_mats[:, parents[1:]], -1, -2)
+                            @ global_rot_mats[:, 1:]], axis=1)
+    return np.degrees(Rotation.from_matrix(local.reshape(-1, 3, 3)).as_rotvec()).reshape(len(local), -1, 3)
+
+
 def kimodo_levels():
     rows = []
     for folder in sorted(KIMODO.iterdir()):
         if (folder / "motion.npz").is_file():
             with np.load(folder / "motion.npz") as data:
                 rows.append(plausibility(data["posed_joints"].astype(np.float64)))
+                rows[-1]["rotvec_sum"] = local_rotation_vectors(data["global_rot_mats"].astype(np.float64)).sum(0)
     return rows
 
 
@@ -79,16 +94,18 @@ def hand_activity(joints):
 
 def measure(path, rig_map):
     parsed = bvh.parse_bvh(path)
-    joints, _ = transfer.retarget(parsed, rig_map)
+    joints, rotations = transfer.retarget(parsed, rig_map)
     source, _ = transfer.source_motion(parsed, rig_map)
     placed = fidelity.source_on_soma(source, list(parsed.names), rig_map)
     row = plausibility(joints)
     row["angles"] = fidelity.direction_angles(joints, placed, fidelity.mapped_bones(rig_map))
     frames = len(joints)
-    row["heading_error_deg"] = float(np.abs(fidelity.heading_difference(_padded(joints), _padded(placed))[:frames]).max())
+    heading_error = fidelity.heading_difference(_padded(joints), _padded(placed))[:frames]
+    row["heading_error_deg"] = float(np.abs(heading_error).max())
     source_heading = np.unwrap(np.asarray(motion.heading_from_joints(_padded(placed)))[:frames])
     row["source_turn_deg"] = float(np.degrees(source_heading[-1] - source_heading[0]))
     row["left_hand_range_m"], row["right_hand_range_m"] = hand_activity(joints)
+    row["rotvec_sum"] = local_rotation_vectors(rotations).sum(0)
     return row
 
 
@@ -97,11 +114,17 @@ def _mean(rows, key):
     return float(np.nanmean(values))
 
 
+def _vector(values):
+    return "(" + ", ".join(f"{v:+.0f}" for v in values + 0.0) + ")"
+
+
 def summarise(by_content, kimodo, bones, seconds, source):
-    lines = [f"# Retarget fidelity and plausibility ({source})", "",
-             "`.venv/bin/python -m bench.retarget_fidelity" + ("" if source == "sample" else f" --source {source}") + "`",
-             "(bench/retarget_fidelity.py; docs/RETARGET.md). "
-             f"{sum(len(r) for r in by_content.values())} clips retargeted in {seconds:.0f} s.", ""]
+    command = "`.venv/bin/python -m bench.retarget_fidelity" + ("" if source == "sample" else f" --source {source}") + "`"
+    unpack = "" if source == "sample" else ("(the archive unpacked first: `tar -xJf ../shared/data/bandai-namco-2/"
+                                            "Bandai-Namco-Research-Motiondataset-2.tar.xz -C /tmp/retarget_bandai`) ")
+    clips = sum(len(rows) for rows in by_content.values())
+    lines = [f"# Retarget fidelity and plausibility ({source})", "", command,
+             f"{unpack}(bench/retarget_fidelity.py; docs/RETARGET.md). {clips} clips retargeted in {seconds:.0f} s.", ""]
     lines += ["## Plausibility per content (means over clips) against the 8 shared Kimodo clips", "",
               "| content | clips | frames | bone err (m, max) | pelvis median (m) | pelvis min-max (m) | planted toe (m) "
               "| skate from height (cm/s) | speed (m/s) | turn (deg) | source turn (deg) |", "|---|" + "---|" * 10]
@@ -110,7 +133,8 @@ def summarise(by_content, kimodo, bones, seconds, source):
                      f"{max(r['bone_error_m'] for r in rows):.1e} | {_mean(rows, 'pelvis_median_m'):.3f} | "
                      f"{min(r['pelvis_min_m'] for r in rows):.2f}-{max(r['pelvis_max_m'] for r in rows):.2f} | "
                      f"{_mean(rows, 'planted_toe_m'):.4f} | {_mean(rows, 'skate_cm_s'):.1f} | "
-                     f"{_mean(rows, 'speed_m_s'):.2f} | {_mean(rows, 'turn_deg'):+.0f} | {_mean(rows, 'source_turn_deg'):+.0f} |")
+                     f"{_mean(rows, 'speed_m_s'):.2f} | {_mean(rows, 'turn_deg'):+.0f} | "
+                     f"{_mean(rows, 'source_turn_deg'):+.0f} |")
     lines.append(f"| **Kimodo clips** | {len(kimodo)} | {sum(r['frames'] for r in kimodo)} | "
                  f"{max(r['bone_error_m'] for r in kimodo):.1e} | {_mean(kimodo, 'pelvis_median_m'):.3f} | "
                  f"{min(r['pelvis_min_m'] for r in kimodo):.2f}-{max(r['pelvis_max_m'] for r in kimodo):.2f} | "
@@ -118,7 +142,8 @@ def summarise(by_content, kimodo, bones, seconds, source):
                  f"{_mean(kimodo, 'speed_m_s'):.2f} | {_mean(kimodo, 'turn_deg'):+.0f} | - |")
     all_rows = [row for rows in by_content.values() for row in rows]
     stacked = np.concatenate([row["angles"] for row in all_rows])
-    lines += ["", "## Fidelity: angle between retarget and source bone directions (degrees, all frames of all clips)", "",
+    lines += ["", "## Fidelity: angle between retarget and source bone directions (degrees, all frames of all clips)",
+              "",
               "A bone whose max equals its mean is off by a constant: the two rigs' rest shapes differ there (where "
               "the pelvis and the chest fit several bones at once, by least squares); limbs follow exactly.", "",
               "| bone | mean | max |", "|---|---|---|"]
@@ -128,6 +153,16 @@ def summarise(by_content, kimodo, bones, seconds, source):
     heading = max(row["heading_error_deg"] for row in all_rows)
     lines += ["", f"Heading (369 convention, from the hip joints) vs the source's: max |difference| over all frames "
                   f"{heading:.3f} deg (must be < 2).", ""]
+    kimodo_rotvec = sum(row["rotvec_sum"] for row in kimodo) / sum(row["frames"] for row in kimodo)
+    retarget_rotvec = sum(row["rotvec_sum"] for row in all_rows) / sum(row["frames"] for row in all_rows)
+    lines += ["## Joint axes: mean local rotation vector (degrees; x left, y up, z forward in the parent's rest frame)",
+              "", "A declared axis a quarter or half turn off would show here as a hinge turning about the wrong axis "
+              "(the knee must bend about x, the elbow about y). Retarget: every clip above; Kimodo: the 8 clips.", "",
+              "| joint | Kimodo | retarget |", "|---|---|---|"]
+    for joint in range(1, skeleton.NUM_JOINTS):
+        lines.append(f"| {skeleton.JOINT_NAMES[joint]} | {_vector(kimodo_rotvec[joint])} | "
+                     f"{_vector(retarget_rotvec[joint])} |")
+    lines.append("")
     lines += ["## Left stays left: height range of each hand (m), one-hand gestures", "",
               "| content | clips | LeftHand | RightHand |", "|---|---|---|---|"]
     for content, rows in sorted(by_content.items()):
@@ -159,9 +194,10 @@ def main(argv=None):
     lines = summarise(by_content, kimodo, fidelity.mapped_bones(rig_map), seconds, source)
     out = pathlib.Path(args.out)
     out.with_suffix(".md").write_text("\n".join(lines) + "\n")
-    summary = {content: {key: _mean(rows, key) for key in rows[0] if key != "angles"} | {"clips": len(rows)}
+    arrays = ("angles", "rotvec_sum")
+    summary = {content: {key: _mean(rows, key) for key in rows[0] if key not in arrays} | {"clips": len(rows)}
                for content, rows in by_content.items()}
-    summary["kimodo"] = {key: _mean(kimodo, key) for key in kimodo[0]} | {"clips": len(kimodo)}
+    summary["kimodo"] = {key: _mean(kimodo, key) for key in kimodo[0] if key not in arrays} | {"clips": len(kimodo)}
     out.with_suffix(".json").write_text(json.dumps(summary, indent=1) + "\n")
     print("\n".join(lines))
 

@@ -53,6 +53,11 @@ def _kabsch(sources, targets):
     return vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
 
 
+def _spans_two_directions(vectors):
+    """True when some vector is not parallel to the first: then the bones alone fix the whole rotation."""
+    return any(np.linalg.norm(np.cross(_unit(vectors[0]), _unit(v))) > PARALLEL for v in vectors[1:])
+
+
 def _frame(first, second):
     e1 = _unit(first)
     e2 = _unit(second - (second @ e1) * e1)
@@ -83,15 +88,16 @@ def rest_alignment(skeleton_map, zero_pose, names):
         where = f"{skeleton_map.path}: joints.{soma_name}"
         sources, targets = [], []
         for descendant in driven_descendants(skeleton_map, joint):
-            bone = zero_pose[index[skeleton_map.sources[skeleton.JOINT_NAMES[descendant]]]] - zero_pose[index[source_name]]
+            descendant_source = skeleton_map.sources[skeleton.JOINT_NAMES[descendant]]
+            bone = zero_pose[index[descendant_source]] - zero_pose[index[source_name]]
             if np.linalg.norm(bone) > 1e-9:
                 sources.append(bone)
                 targets.append(rest[descendant] - rest[joint])
-        bones = len(sources)
+        bones_fix_it = _spans_two_directions(sources)
         for local, soma in skeleton_map.axes[soma_name]:
             sources.append(skeleton_map.to_soma @ local)
             targets.append(soma)
-        if bones >= 2:
+        if bones_fix_it:
             alignment[joint] = _kabsch(sources, targets)
         else:
             alignment[joint] = _two_directions(sources, targets, where)
