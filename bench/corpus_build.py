@@ -4,8 +4,10 @@ Runs what `t2mjax data build ARCHIVE --out OUT` runs (build.build_dataset on the
 times it, then writes a markdown report: the build time, the summary (clips, frames, hours, captions,
 splits), clips and frames per content x style, and every skipped source with its reason.
 
-    nice .venv/bin/python -m bench.corpus_build [--src ../shared/data/bandai-namco-2/Bandai-Namco-Research-Motiondataset-2.tar.xz]
-        [--out runs/corpus-bandai] [--report bench/results/corpus_build.md]
+    nice .venv/bin/python -m bench.corpus_build [--src ARCHIVE_OR_FOLDER] [--out runs/corpus-bandai]
+        [--report bench/results/corpus_build.md]
+
+--src defaults to ../shared/data/bandai-namco-2/Bandai-Namco-Research-Motiondataset-2.tar.xz.
 
 OUT must not hold another dataset (a rebuild would reuse its clips and time nothing); the built data stays
 out of git (runs/ is ignored).
@@ -44,9 +46,10 @@ def report_lines(index, seconds, command):
     for entry in skipped:
         reasons[entry["reason"]] = reasons.get(entry["reason"], 0) + 1
     lines = ["# The Bandai-Namco-2 corpus built as a dataset", "",
-             f"Command (`bench/corpus_build.py`, which runs `t2mjax data build` on the archive where it lies):", "",
+             "Command (`bench/corpus_build.py`, which runs `t2mjax data build` on the archive where it lies):", "",
              f"    {command}", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other developers' jobs, no GPU.", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPU cores shared with other developers' jobs, no GPU.",
+             "",
              "## Result", "",
              f"- build time: {seconds:.0f} s = {seconds / 60:.1f} min (unpacking, reading and retargeting every BVH, "
              f"encoding, writing, stats), {summary['frames'] / seconds:,.0f} frames/s",
