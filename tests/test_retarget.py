@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from t2mjax import bvh, skeleton
+from t2mjax import bvh, kinematics, skeleton
 from t2mjax.data import records
 from t2mjax.data.readers import bvh as bvh_reader
 from tests import retarget_rig
@@ -132,3 +132,15 @@ def test_bad_motion_gets_named_reasons(rig_pair, which):
         _edit_motion(path, **edit)
         found, detail = _reason(path)
         assert found == reason and words in detail, (edit, found, detail)
+
+
+def test_a_60_fps_soma_bvh_reads_as_its_30_fps_frames(rig_pair, tmp_path):
+    soma_path, _, _ = rig_pair
+    joints, rotations = _kimodo_clip()
+    pelvis, doubled = _doubled_rate(joints, rotations)
+    fast = _captioned(tmp_path / "soma" / "fast.bvh")
+    doubled_joints = np.asarray(kinematics.joints_from_rotations(doubled, pelvis, skeleton.rest_joints()), np.float64)
+    bvh.write_bvh(fast, doubled_joints, doubled, fps=60)
+    clip, reference = bvh_reader.read_bvh(fast), bvh_reader.read_bvh(soma_path)
+    assert clip.num_frames == reference.num_frames == 60
+    assert np.abs(clip.joints - reference.joints).max() < 1e-3
