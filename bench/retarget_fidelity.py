@@ -93,8 +93,10 @@ def hand_activity(joints):
 
 
 def measure(path, rig_map):
+    start = time.perf_counter()
     parsed = bvh.parse_bvh(path)
     joints, rotations = transfer.retarget(parsed, rig_map)
+    read_seconds = time.perf_counter() - start
     source, _ = transfer.source_motion(parsed, rig_map)
     placed = fidelity.source_on_soma(source, list(parsed.names), rig_map)
     row = plausibility(joints)
@@ -106,6 +108,7 @@ def measure(path, rig_map):
     row["source_turn_deg"] = float(np.degrees(source_heading[-1] - source_heading[0]))
     row["left_hand_range_m"], row["right_hand_range_m"] = hand_activity(joints)
     row["rotvec_sum"] = local_rotation_vectors(rotations).sum(0)
+    row["read_s"] = read_seconds
     return row
 
 
@@ -123,8 +126,10 @@ def summarise(by_content, kimodo, bones, seconds, source):
     unpack = "" if source == "sample" else ("(the archive unpacked first: `tar -xJf ../shared/data/bandai-namco-2/"
                                             "Bandai-Namco-Research-Motiondataset-2.tar.xz -C /tmp/retarget_bandai`) ")
     clips = sum(len(rows) for rows in by_content.values())
+    read = sum(row["read_s"] for rows in by_content.values() for row in rows)
     lines = [f"# Retarget fidelity and plausibility ({source})", "", command,
-             f"{unpack}(bench/retarget_fidelity.py; docs/RETARGET.md). {clips} clips retargeted in {seconds:.0f} s.", ""]
+             f"{unpack}(bench/retarget_fidelity.py; docs/RETARGET.md). {clips} clips: parsed and retargeted in "
+             f"{read:.0f} s, {seconds:.0f} s with the measurements (2 shared CPU cores).", ""]
     lines += ["## Plausibility per content (means over clips) against the 8 shared Kimodo clips", "",
               "| content | clips | frames | bone err (m, max) | pelvis median (m) | pelvis min-max (m) | planted toe (m) "
               "| skate from height (cm/s) | speed (m/s) | turn (deg) | source turn (deg) |", "|---|" + "---|" * 10]
