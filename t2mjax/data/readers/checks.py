@@ -9,7 +9,7 @@ import zipfile
 import numpy as np
 
 from t2mjax import skeleton
-from t2mjax.data import records
+from t2mjax.data import records, resample
 
 J = skeleton.NUM_JOINTS
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I|, as t2mjax.bvh accepts
@@ -165,7 +165,7 @@ def check_bvh_motion(parsed, where, min_fps):
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise records.ClipSkipped(records.BAD_FRAME_TIME, f"{where}: Frame Time is {frame_time!r}, must be a "
                                                           f"number of seconds > 0")
-    if 1.0 / frame_time < min_fps * (1 - 1e-4):
+    if 1.0 / frame_time < min_fps * (1 - resample.RATE_TOLERANCE):
         raise records.ClipSkipped(records.WRONG_FPS, f"{where}: {1.0 / frame_time:g} fps, below {min_fps:g} fps "
                                                      f"(faster files are resampled, slower ones are not)")
     check_finite(parsed.motion, f"{where} MOTION")
