@@ -143,3 +143,14 @@ def test_the_sample_files_hips_offsets_split_by_actor_style_group():
     for styles in groups.values():
         actors = {bandai.ACTOR_OF_STYLE[style] for style in styles}
         assert len(actors) == 1 and styles <= set(bandai.ACTOR_STYLES[actors.pop()])
+
+
+def test_the_actor_split_from_the_command_line(layouts, tmp_path):
+    from t2mjax import cli
+
+    out = tmp_path / "ds"
+    assert cli.main(["data", "build", str(layouts["folder"]), "--out", str(out), "--split", "actors",
+                     "--held-out-actor", "1", "--batch-size", str(BATCH), "--quiet"]) == 0
+    splits = {clip["labels"]["style"]: clip["split"] for clip in store.MotionDataset(out).clips}
+    assert splits["normal"] == "test"  # actor 1: masculine, normal
+    assert splits["elderly"] != "test" and splits["youthful"] != "test"
