@@ -6,6 +6,7 @@ Every bucket rule of the project lives here, so the compile-count discipline has
 FRAME_BUCKETS = (64, 128, 256, 400, 600)
 WAYPOINT_BUCKETS = (16, 64, 256)
 CONTEXT_BUCKETS = (16, 32)  # CLIP token lengths below the full context
+SENTENCE_BUCKETS = (16, 32, 64, 128)  # MiniLM token lengths below its max_seq_length
 TOKEN_MULTIPLE = 16  # VQ decode: token counts round up to a multiple of this
 
 
@@ -29,6 +30,11 @@ def waypoint_bucket(count, max_waypoints):
 def context_bucket(last_position, context_length):
     """CLIP: the shortest token length holding position `last_position` (the end-of-text token)."""
     return _first_fitting(last_position + 1, CONTEXT_BUCKETS, context_length)
+
+
+def sentence_bucket(length, max_length):
+    """MiniLM: the shortest token length holding `length` tokens ([CLS] ... [SEP])."""
+    return _first_fitting(length, SENTENCE_BUCKETS, max_length)
 
 
 def power_of_two(size):

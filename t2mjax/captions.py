@@ -1,10 +1,11 @@
-"""Caption features for the engine: CLIP text features cached by caption text, or features given directly."""
+"""Caption features for the engine: text-encoder features (CLIP's or MiniLM's) cached by caption text, or features
+given directly."""
 
 import zlib
 
 import numpy as np
 
-from t2mjax import buckets, clip, tokenizer
+from t2mjax import buckets, clip, minilm, tokenizer
 
 
 # New captions are encoded in chunks of this many rows, always padded to it and grouped by their own context
@@ -27,26 +28,57 @@ class CaptionEncoder:
         return self.cfg.embed_dim
 
     def encode(self, captions):
-        """Features float32 [B, C] (not normalised) of non-empty caption strings."""
+        """Features float32 [B, C] (CLIP's are not normalised) of non-empty caption strings."""
         missing = list(dict.fromkeys(c for c in captions if c not in self._cache))
         self.hits += len(captions) - len(missing)  # a caption repeated within one call is encoded once
         self.misses += len(missing)
         if missing:
-            ids = tokenizer.tokenize(missing)
-            groups = {}
-            for row, last in enumerate(np.argmax(ids, axis=-1)):
-                groups.setdefault(buckets.context_bucket(int(last), self.cfg.context_length), []).append(row)
-            for rows in groups.values():
-                for start in range(0, len(rows), CHUNK):
-                    chunk = rows[start:start + CHUNK]
-                    padded = ids[chunk + [chunk[0]] * (CHUNK - len(chunk))]
-                    features = np.asarray(clip.encode_text(self.variables, self.cfg, padded), np.float32)
-                    self._cache.update((missing[row], features[index]) for index, row in enumerate(chunk))
+            self._encode_new(missing)
         return np.stack([self._cache[c] for c in captions])
+
+    def _encode_new(self, missing):
+        """Encode the captions `missing` into the cache."""
+        ids = tokenizer.tokenize(missing)
+        groups = {}
+        for row, last in enumerate(np.argmax(ids, axis=-1)):
+            groups.setdefault(buckets.context_bucket(int(last), self.cfg.context_length), []).append(row)
+        for rows in groups.values():
+            for start in range(0, len(rows), CHUNK):
+                chunk = rows[start:start + CHUNK]
+                padded = ids[chunk + [chunk[0]] * (CHUNK - len(chunk))]
+                features = np.asarray(clip.encode_text(self.variables, self.cfg, padded), np.float32)
+                self._cache.update((missing[row], features[index]) for index, row in enumerate(chunk))
+
+
+class SentenceEncoder(CaptionEncoder):
+    """The bundle's MiniLM sentence encoder (t2mjax.minilm) behind the same cache: L2-normalised features."""
+
+    def __init__(self, variables, cfg, sentence_tokenizer):
+        super().__init__(variables, cfg)
+        self.tokenizer = sentence_tokenizer  # a t2mjax.sentence_tokenizer.SentenceTokenizer of the same component
+
+    @classmethod
+    def from_component(cls, variables, cfg, meta, where="minilm"):
+        """The encoder of a minilm component: its variables, config and meta (which holds the tokenizer)."""
+        from t2mjax.sentence_tokenizer import SentenceTokenizer
+
+        return cls(variables, cfg, SentenceTokenizer.from_meta(meta, cfg, where))
+
+    @property
+    def width(self):
+        return self.cfg.width
+
+    def _encode_new(self, missing):
+        # One caption per call, padded to its own length bucket: its feature is the same bits whatever it is
+        # encoded with (CHUNK's rule above).
+        ids_BN, mask_BN = self.tokenizer.tokenize(missing)
+        for row, caption in enumerate(missing):
+            features = minilm.encode_text(self.variables, self.cfg, ids_BN[row:row + 1], mask_BN[row:row + 1])
+            self._cache[caption] = np.asarray(features, np.float32)[0]
 
 
 def features_of(encoder, items):
-    """(features [B, C], names) from an encoder (CaptionEncoder or text_table.TableEncoder): strings are encoded
+    """(features [B, C], names) from an encoder (CaptionEncoder, SentenceEncoder or text_table.TableEncoder): strings are encoded
     (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""
     texts = [item for item in items if isinstance(item, str)]
     encoded = iter(encoder.encode(texts)) if texts else iter(())

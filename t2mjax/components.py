@@ -1,4 +1,4 @@
-"""The model components (clip or text, vq, gpt, controller) behind one protocol and one on-disk format.
+"""The model components (clip, text or minilm, vq, gpt, controller) behind one protocol and one on-disk format.
 
 Protocol: each model module has a frozen config class, `init(key, cfg) -> variables` (a flax variables dict,
 {'params': ...} plus any non-gradient collection) and `abstract(cfg)` (its ShapeDtypeStructs).
@@ -14,7 +14,7 @@ import dataclasses
 import json
 import os
 
-from t2mjax import checkpoint, clip, controller, gpt, text_table, vq
+from t2mjax import checkpoint, clip, controller, gpt, minilm, text_table, vq
 
 FORMAT = "t2mjax.component"
 VERSION = 1
@@ -35,6 +35,7 @@ KINDS = {
     "gpt": Kind(gpt.GPTConfig, gpt.init, gpt.abstract),
     "controller": Kind(controller.ControllerConfig, controller.init, controller.abstract),
     "text": Kind(text_table.TextTableConfig, text_table.init, text_table.abstract),
+    "minilm": Kind(minilm.MiniLMConfig, minilm.init, minilm.abstract),
 }
 
 
