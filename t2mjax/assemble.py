@@ -5,8 +5,8 @@ controller's (and, for a built dataset's bones_stats, its index's), face_sign th
 Beyond the rules every bundle obeys (t2mjax.bundle.check_consistent), components that record what they
 were trained on must agree: a VQ trained here names the digest of its stats, a GPT the digest of the VQ
 that tokenised its data, and the text component must give the caption features the GPT was trained on (a
-CLIP tower for kind "clip", a text table, t2mjax.text_table, for kind "seeded"). Without a text component
-(clip or text) the bundle loads, but the Engine cannot generate from it.
+CLIP tower for kind "clip", a text table, t2mjax.text_table, for kind "seeded", a minilm component for kind
+"minilm"). Without a text component (clip, text or minilm) the bundle loads, but the Engine cannot generate from it.
 """
 
 import hashlib
@@ -20,8 +20,9 @@ from t2mjax.angles import FACE_SIGN
 
 DATASET_INDEX = "index.json"  # a built dataset's bones_stats/ sits beside it (t2mjax.data.store)
 NO_TEXT_NOTE = ("no text component: the bundle loads (t2mjax.bundle.load_bundle), but the Engine needs a text "
-                "component to generate; add one with --clip DIR (a CLIP text tower) or --text DIR (a text table)")
-TEXT_KINDS = ("clip", "text")
+                "component to generate; add one with --clip DIR (a CLIP text tower), --text DIR (a text table) or "
+                "--minilm DIR (all-MiniLM-L6-v2, `python -m convert.minilm DIR`)")
+TEXT_KINDS = bundle.TEXT_COMPONENTS
 
 
 def stats_digest(stats):
@@ -111,19 +112,22 @@ def caption_notes(loaded):
     return notes
 
 
-def assemble_bundle(out, *, vq, gpt, controller, stats, clip=None, text=None, force=False, log=print):
+def assemble_bundle(out, *, vq, gpt, controller, stats, clip=None, text=None, minilm=None, force=False, log=print):
     """Write the bundle `out` from component directories and a bones_stats directory; returns the loaded Bundle.
 
-    clip or text (at most one): the text component, a CLIP text tower or a text table (t2mjax.text_table).
+    clip, text or minilm (at most one): the text component, a CLIP text tower, a text table (t2mjax.text_table) or
+    the all-MiniLM-L6-v2 sentence encoder (t2mjax.minilm).
     Raises FileNotFoundError for a missing directory or file, ValueError (naming the rule) for a component of
     the wrong kind or components that do not fit together, FileExistsError when `out` exists without force.
     """
     if clip is not None and text is not None:
         raise ValueError("text: a bundle holds one text encoder; give --clip DIR or --text DIR, not both")
+    if minilm is not None and (clip is not None or text is not None):
+        raise ValueError("text: a bundle holds one text encoder; give --minilm DIR alone, without --clip or --text")
     if os.path.exists(out) and not force:
         raise FileExistsError(f"{os.path.abspath(out)}: already exists (pass force=True / --force to overwrite)")
     paths = {"vq": vq, "gpt": gpt, "controller": controller, "stats": stats}
-    for name, path in (("clip", clip), ("text", text)):
+    for name, path in (("clip", clip), ("text", text), ("minilm", minilm)):
         if path is not None:
             paths[name] = path
     loaded = {}

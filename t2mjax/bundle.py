@@ -1,11 +1,13 @@
 """Bundles: one directory holding a whole model set, loadable without torch.
 
-    manifest.json                  schema version, each component's checksum, stats metadata, layout, sources
-    clip/ (or text/) vq/ gpt/ controller/   one component directory each (t2mjax.components)
+    manifest.json                  schema version, each component's checksum, stats metadata, layout, sources,
+                                   text_encoder (the text component the GPT and controller were trained with)
+    clip/ (or text/ or minilm/) vq/ gpt/ controller/   one component directory each (t2mjax.components)
     Mean.npy Std.npy ActiveDims.npy ConstFill.npy
 
 The manifest holds the sha256 of every component's component.json (which holds its config and the sha256 of
 each of its files) and of every stats file, so an edited or damaged file is found on load (verify=True).
+Bundles written before text_encoder existed lack it; they load and run as they always did.
 """
 
 import dataclasses
@@ -19,7 +21,9 @@ from t2mjax import checkpoint, components
 
 SCHEMA_VERSION = 2
 MANIFEST = "manifest.json"
-COMPONENTS = ("clip", "text", "vq", "gpt", "controller")
+COMPONENTS = ("clip", "text", "minilm", "vq", "gpt", "controller")
+TEXT_COMPONENTS = ("clip", "text", "minilm")  # a bundle holds at most one
+TEXT_ENCODER = "text_encoder"  # the manifest field naming it
 STATS = ("Mean", "Std", "ActiveDims", "ConstFill")
 NUM_FEATURES = 369
 NUM_ACTIVE = 310
@@ -135,14 +139,28 @@ def check_consistent(configs, stats, fps=None, metas=None):
                                                              f"{caption_features.CLASS_DIM}: its caption features are "
                                                              f"the caption classes'"))
     width_names = [("gpt", "clip_dim")] + ([] if controller_kind == "class" else [("controller", "caption_dim")])
-    if "clip" in configs and "text" in configs:
-        rules.append((False, "a bundle holds one text encoder: clip or text, not both"))
-    if "text" in configs:
-        for name, width in width_names:
-            if name in configs:
-                got = getattr(configs[name], width)
-                rules.append((got == configs["text"].width, f"{name}.{width} {got} must equal text.width "
-                                                            f"{configs['text'].width}"))
+    texts = [name for name in TEXT_COMPONENTS if name in configs]
+    if len(texts) > 1:
+        rules.append((False, f"a bundle holds one text encoder: {' or '.join(texts)}, not "
+                             f"{'both' if len(texts) == 2 else 'all of them'}"))
+    for text in ("text", "minilm"):
+        if text in configs:
+            for name, width in width_names:
+                if name in configs:
+                    got = getattr(configs[name], width)
+                    rules.append((got == configs[text].width, f"{name}.{width} {got} must equal {text}.width "
+                                                              f"{configs[text].width}"))
+    if metas is not None:
+        trained = {name: caption_features.feature_kind(metas.get(name, {}), f"components.{name}")
+                   for name in ("gpt", "controller") if name in configs and "caption_features" in metas.get(name, {})}
+        for name, kind in trained.items():
+            if kind == "minilm":
+                rules.append(("minilm" in configs, f"the {name} was trained on all-MiniLM-L6-v2 caption features "
+                                                   f"(meta caption_features kind 'minilm'), but the bundle has no "
+                                                   f"minilm component"))
+            elif "minilm" in configs and kind != "class":
+                rules.append((False, f"the {name} was trained on {kind!r} caption features, but the bundle's text "
+                                     f"encoder is a minilm component: it would read other features than in training"))
     if "clip" in configs:
         feature = configs["clip"].embed_dim
         rules += [(configs["clip"].context_length == tokenizer.CONTEXT_LENGTH
@@ -203,6 +221,9 @@ def save_bundle(directory, parts, stats, layout, sources, force=False):
                                    "sha256": checkpoint.file_hash(os.path.join(staging, f"{name}.npy"))}
         manifest = {"schema_version": SCHEMA_VERSION, "components": entries, "stats": stats_entries,
                     "layout": layout, "sources": sources}
+        texts = [name for name in TEXT_COMPONENTS if name in parts]
+        if texts:  # check_consistent allowed one, and made the GPT's and controller's recorded features agree
+            manifest[TEXT_ENCODER] = texts[0]
         with open(os.path.join(staging, MANIFEST), "w") as stream:
             json.dump(manifest, stream, indent=2, allow_nan=False)
         loaded = load_bundle(staging)
@@ -243,6 +264,11 @@ def _read_manifest(directory):
             raise ValueError(f"{MANIFEST}: components.{name} must be {{'dir': {name!r}, 'sha256': ...}}, got {entry!r}")
     if not isinstance(manifest["stats"], dict):
         raise ValueError(f"{MANIFEST}: stats must be an object")
+    if TEXT_ENCODER in manifest and (manifest[TEXT_ENCODER] not in TEXT_COMPONENTS
+                                     or manifest[TEXT_ENCODER] not in entries):
+        raise ValueError(f"{MANIFEST}: {TEXT_ENCODER} must name the bundle's text component (one of "
+                         f"{list(TEXT_COMPONENTS)} among its components {sorted(entries)}), got "
+                         f"{manifest[TEXT_ENCODER]!r}")
     return manifest
 
 

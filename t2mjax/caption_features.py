@@ -11,17 +11,19 @@ A controller component's meta["caption_features"] names its features (the traine
   component), not normalised.
 - {"kind": "seeded"}: t2mjax.captions.seeded_feature of the caption (one fixed vector per training caption); in a
   bundle with a text table (t2mjax.text_table) free text takes the feature of its nearest training caption.
+- {"kind": "minilm"}: the all-MiniLM-L6-v2 sentence encoder's features (t2mjax.captions.SentenceEncoder over a
+  bundle's minilm component; docs/TEXT_ENCODERS.md), L2-normalised, 384 wide.
 """
 
 import zlib
 
 import numpy as np
 
-from t2mjax.captions import seeded_feature
+from t2mjax.captions import SentenceEncoder, seeded_feature
 
 CLASS_DIM = 512
 CAPTION_CLASSES = ("walk", "jog", "walk backward")
-KINDS = ("class", "clip", "seeded")
+KINDS = ("class", "clip", "seeded", "minilm")
 
 
 def caption_class(text):
@@ -53,8 +55,9 @@ def feature_kind(meta, where="controller"):
 def controller_caption_features(captions, meta, caption_dim, text_encoder=None, where="controller"):
     """Caption features float32 [B, caption_dim] for a controller whose component meta is `meta`.
 
-    text_encoder: a bundle's text encoder (t2mjax.captions.CaptionEncoder over its clip component, or a
-    t2mjax.text_table.TableEncoder), needed for kind "clip" and used for kind "seeded" when it is a table.
+    text_encoder: a bundle's text encoder (t2mjax.captions.CaptionEncoder over its clip component, a
+    SentenceEncoder over its minilm component, or a t2mjax.text_table.TableEncoder), needed for kinds "clip" and
+    "minilm" and used for kind "seeded" when it is a table.
     ValueError when the features cannot be made or their width is not the controller's caption_dim.
     """
     captions = list(captions)
@@ -78,7 +81,15 @@ def controller_caption_features(captions, meta, caption_dim, text_encoder=None, 
             raise ValueError(f"{where}: caption_dim is {caption_dim}, but the text table gives {features.shape[1:]}-"
                              f"wide features; the bundle does not match the controller")
         return features
-    if text_encoder is None or hasattr(text_encoder, "match"):
+    if kind == "minilm":
+        if not isinstance(text_encoder, SentenceEncoder):
+            raise ValueError(f"{where}: its caption features are all-MiniLM-L6-v2's (meta caption_features kind "
+                             f"'minilm'); give a bundle whose minilm component encodes the captions")
+        if text_encoder.width != caption_dim:
+            raise ValueError(f"{where}: caption_dim is {caption_dim}, but the MiniLM encoder gives "
+                             f"{text_encoder.width}-wide features; the bundle does not match the controller")
+        return np.asarray(text_encoder.encode(captions), np.float32)
+    if text_encoder is None or hasattr(text_encoder, "match") or isinstance(text_encoder, SentenceEncoder):
         raise ValueError(f"{where}: its caption features are CLIP's (meta caption_features kind 'clip'); give a "
                          f"bundle whose clip component encodes the captions (--bundle)")
     if text_encoder.width != caption_dim:

@@ -77,6 +77,18 @@ class SentenceEncoder(CaptionEncoder):
             self._cache[caption] = np.asarray(features, np.float32)[0]
 
 
+def bundle_encoder(loaded):
+    """The encoder of a loaded bundle's (t2mjax.bundle.Bundle) CLIP tower or MiniLM component, whichever it holds;
+    ValueError when it has neither."""
+    if "minilm" in loaded.components:
+        component = loaded.components["minilm"]
+        return SentenceEncoder.from_component(component.variables, component.config, component.meta,
+                                              f"bundle {loaded.path}: components.minilm")
+    if "clip" in loaded.components:
+        return CaptionEncoder(loaded.variables("clip"), loaded.config("clip"))
+    raise ValueError(f"bundle {loaded.path}: no clip or minilm component (a text encoder) to encode captions with")
+
+
 def features_of(encoder, items):
     """(features [B, C], names) from an encoder (CaptionEncoder, SentenceEncoder or text_table.TableEncoder): strings are encoded
     (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""

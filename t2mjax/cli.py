@@ -222,7 +222,7 @@ def run_train(args):
 def run_bundle(args):
     assemble = _library_function("t2mjax.assemble", "assemble_bundle", "bundle")
     assemble(args.out, vq=args.vq, gpt=args.gpt, controller=args.controller, stats=args.stats, clip=args.clip,
-             text=args.text, force=args.force)
+             text=args.text, minilm=args.minilm, force=args.force)
     return 0
 
 
@@ -346,6 +346,8 @@ def build_parser():
     text.add_argument("--clip", type=argtypes.existing_dir, default=None, help="CLIP text component (optional)")
     text.add_argument("--text", type=argtypes.existing_dir, default=None,
                       help="text-table component (t2mjax.text_table; optional): the text encoder of a bundle without CLIP")
+    text.add_argument("--minilm", type=argtypes.existing_dir, default=None,
+                      help="all-MiniLM-L6-v2 component (`python -m convert.minilm DIR`; optional)")
     assemble.add_argument("--out", required=True, help="bundle directory to create")
     assemble.add_argument("--force", action="store_true", help="replace an existing bundle")
     assemble.set_defaults(run=run_bundle, command_parser=assemble)

@@ -20,7 +20,7 @@ import numpy as np
 from t2mjax import buckets, caption_features, cleanup, continuation, motion, pipeline, requests, vq
 from t2mjax import bundle as bundle_io
 from t2mjax import streaming
-from t2mjax.captions import CaptionEncoder, features_of
+from t2mjax.captions import CaptionEncoder, SentenceEncoder, features_of
 from t2mjax.results import Clip
 from t2mjax.sharding import BatchSharding
 from t2mjax.text_table import TableEncoder
@@ -33,7 +33,7 @@ def _cleaned(features_BT_, valid_len_B, fps):
     """t2mjax.cleanup on a pass's output (frames from valid_len on stay held): (features, joints, report)."""
     features_BT_, report = cleanup.cleanup(features_BT_, valid_len=valid_len_B, fps=fps)
     return features_BT_, motion.features_to_joints(features_BT_), report
-TEXT_COMPONENTS = ("clip", "text")  # one of them: CLIP's text tower, or a table of training captions
+TEXT_COMPONENTS = bundle_io.TEXT_COMPONENTS  # one of them: CLIP's text tower, a table of training captions, MiniLM
 
 
 class Engine:
@@ -44,9 +44,10 @@ class Engine:
         text = [name for name in TEXT_COMPONENTS if name in loaded.components]
         if missing or not text:
             raise ValueError(f"bundle {loaded.path}: components: the engine needs {list(COMPONENTS)} and one of "
-                             f"{list(TEXT_COMPONENTS)}; missing {missing + ([] if text else ['clip or text'])}")
+                             f"{list(TEXT_COMPONENTS)}; missing {missing + ([] if text else [' or '.join(TEXT_COMPONENTS)])}")
         self.bundle = loaded
-        self.text_kind = text[0]
+        # The manifest names it (bundles from before that field: the one text component they hold).
+        self.text_kind = loaded.manifest.get(bundle_io.TEXT_ENCODER, text[0])
         self.configs = {name: loaded.config(name) for name in COMPONENTS + (self.text_kind,)}
         self.layout = dict(loaded.layout)
         self.active_dims = tuple(int(d) for d in loaded.stats["ActiveDims"])
@@ -61,13 +62,18 @@ class Engine:
         if self.text_kind == "clip":
             # On the device once: restored leaves are host arrays, and passing them to each call copied the tower.
             self.captions = CaptionEncoder(self.sharding.replicate(loaded.variables("clip")), self.configs["clip"])
+        elif self.text_kind == "minilm":
+            self.captions = SentenceEncoder.from_component(
+                self.sharding.replicate(loaded.variables("minilm")), self.configs["minilm"],
+                loaded.components["minilm"].meta, f"bundle {loaded.path}: components.minilm")
         else:
             self.captions = TableEncoder(loaded.variables("text"), self.configs["text"])
         self.controller_meta = loaded.components["controller"].meta
         self.controller_kind = caption_features.feature_kind(self.controller_meta, f"bundle {loaded.path}: controller")
         # The controller reads the body GPT's features unless it was trained on others (caption classes).
         self._own_controller_features = not (self.controller_kind == "clip" or
-                                             (self.controller_kind == "seeded" and self.text_kind == "text"))
+                                             (self.controller_kind == "seeded" and self.text_kind == "text") or
+                                             (self.controller_kind == "minilm" and self.text_kind == "minilm"))
         self._signatures = set()
 
     @classmethod
@@ -142,7 +148,7 @@ class Engine:
         return self.captions.misses
 
     def encode(self, captions):
-        """Caption features float32 [B, C] (CLIP text tower, not normalised), cached by caption text."""
+        """Caption features float32 [B, C] (CLIP text tower, not normalised; or MiniLM's), cached by caption text."""
         captions = requests.check_captions(captions)
         for index, caption in enumerate(captions):
             if not isinstance(caption, str):

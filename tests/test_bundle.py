@@ -202,7 +202,7 @@ def test_loading_never_needs_torch_or_transformers(saved):
     # Run outside the checkout, so that tests/ and bench/ are not even importable.
     result = subprocess.run([sys.executable, "-c", code], cwd=saved.parent, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip().splitlines()[-1] == str(sorted(set(bundle.COMPONENTS) - {"text"}))
+    assert result.stdout.strip().splitlines()[-1] == str(sorted(set(bundle.COMPONENTS) - {"text", "minilm"}))
 
 
 def test_the_demo_synthetic_bundle_is_built_and_runs_without_torch(tmp_path):

@@ -1,7 +1,7 @@
 """Train the trajectory controller: closed loop, back-propagating through the whole scan (docs/CONTROLLER.md).
 
     python -m train.controller --out RUN --steps N [--minutes M] [--dataset DIR --held-out ID,ID]
-        [--real-share 0.5] [--caption-features class|seeded | --bundle B] [--weight-warp-rate W ...]
+        [--real-share 0.5] [--caption-features class|seeded|minilm | --bundle B] [--weight-warp-rate W ...]
 
 Each step draws a batch of procedural and real paths (train/controller_batches.py), samples waypoints in
 the five modes, rolls the controller out from the waypoints alone and descends the weighted losses of
@@ -121,9 +121,11 @@ def _parse(argv):
                         help="clip ids (or their last part) held out with their mirrored copies (default: the "
                              "dataset's hash split)")
     parser.add_argument("--caption-features", choices=[k for k in controller_captions.KINDS if k != "clip"],
-                        default=None, help="class (keyword classes) or seeded (t2mjax.captions.seeded_feature); "
+                        default=None, help="class (keyword classes), seeded (t2mjax.captions.seeded_feature) or "
+                                           "minilm (all-MiniLM-L6-v2: --bundle's, else the installed package's); "
                                            "default class, or clip with --bundle")
-    parser.add_argument("--bundle", default=None, help="a bundle whose CLIP text tower encodes the captions")
+    parser.add_argument("--bundle", default=None, help="a bundle whose CLIP text tower encodes the captions (with "
+                                                       "--caption-features minilm: a bundle or minilm component)")
     parser.add_argument("--caption-dim", type=positive_int, default=None,
                         help="the controller's caption width (default: the width of the chosen features)")
     parser.add_argument("--size", choices=list(SIZES), default="small", help="model size preset (default small)")
@@ -141,9 +143,9 @@ def _parse(argv):
     args = parser.parse_args(argv)
     if args.minutes is None and args.steps is None:
         parser.error("give --minutes and/or --steps")
-    if args.bundle is not None and args.caption_features is not None:
+    if args.bundle is not None and args.caption_features not in (None, "minilm"):
         parser.error("--bundle means CLIP caption features; leave out --caption-features")
-    kind = "clip" if args.bundle is not None else (args.caption_features or "class")
+    kind = args.caption_features or ("clip" if args.bundle is not None else "class")
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if f.type in (int, float)}
     tcfg = TrainConfig(**values)
     caption_dim = args.caption_dim or controller_captions.feature_width(kind, args.bundle)

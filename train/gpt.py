@@ -31,7 +31,7 @@ DEFAULT_OPTIM = dict(lr=GPT_OPTIM.lr, b1=GPT_OPTIM.b1, b2=GPT_OPTIM.b2, weight_d
                      warm_up=GPT_OPTIM.warm_up_iter, decay_steps=GPT_OPTIM.milestones, gamma=GPT_OPTIM.gamma)
 EVAL_REPEATS = 8  # windows drawn per evaluation row in windowed mode
 INPUT_KEYS = ("ids", "length", "has_end")
-CAPTION_KINDS = ("clip", "seeded")  # of t2mjax.caption_features.KINDS; caption classes are the controller's
+CAPTION_KINDS = ("clip", "seeded", "minilm")  # of t2mjax.caption_features.KINDS; caption classes are the controller's
 
 
 def caption_table(out_dir, kind, texts, bundle_dir=None):
@@ -134,10 +134,12 @@ def _parse(argv):
     parser.add_argument("--vq", required=True, help="a trained VQ component directory (e.g. RUN/vq of train vq)")
     parser.add_argument("--stats", default=None,
                         help="the stats the VQ was trained with (default: the VQ run's stats/, else the dataset's)")
-    parser.add_argument("--bundle", default=None, help="a bundle whose CLIP text tower encodes the captions")
+    parser.add_argument("--bundle", default=None, help="a bundle whose CLIP text tower encodes the captions (with "
+                                                       "--caption-features minilm: a bundle or minilm component)")
     parser.add_argument("--caption-features", choices=CAPTION_KINDS, default=None,
-                        help="clip (needs --bundle) or seeded (a fixed random vector per caption); default: clip "
-                             "with --bundle, else seeded")
+                        help="clip (needs --bundle), seeded (a fixed random vector per caption) or minilm "
+                             "(all-MiniLM-L6-v2, from --bundle or the installed package); default: clip with "
+                             "--bundle, else seeded")
     sizes = parser.add_argument_group("sizes (GPTConfig; num_vq is the VQ's, clip_dim the caption features')")
     for name, value in DEFAULT_SIZES.items():
         sizes.add_argument("--" + name.replace("_", "-"), type=positive_int, default=value, help=f"default {value}")
@@ -160,7 +162,7 @@ def _parse(argv):
     if kind == "clip" and args.bundle is None:
         parser.error("--caption-features clip needs --bundle B (there are no CLIP weights otherwise)")
     if kind == "seeded" and args.bundle is not None:
-        parser.error("--bundle is only read for --caption-features clip")
+        parser.error("--bundle is only read for --caption-features clip or minilm")
     try:
         optim = options.optim_config(args)
     except ValueError as error:

@@ -51,12 +51,11 @@ def _open_dataset(args, out, progress):
 
 
 def _text_encoder(bundle_dir):
-    """The CLIP text tower of a bundle, for a controller trained on CLIP caption features."""
+    """The CLIP text tower or MiniLM encoder of a bundle, for a controller trained on its caption features."""
     from t2mjax import bundle as bundle_io
-    from t2mjax.captions import CaptionEncoder
+    from t2mjax.captions import bundle_encoder
 
-    loaded = bundle_io.load_bundle(bundle_dir)
-    return CaptionEncoder(loaded.variables("clip"), loaded.config("clip"))
+    return bundle_encoder(bundle_io.load_bundle(bundle_dir))
 
 
 def _header(args, dataset, cases, controller, engine):

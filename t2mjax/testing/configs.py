@@ -3,12 +3,19 @@
 from t2mjax.clip import CLIPTextConfig
 from t2mjax.controller import ControllerConfig
 from t2mjax.gpt import GPTConfig
+from t2mjax.minilm import MiniLMConfig
 from t2mjax.vq import VQConfig
 
 
 def tiny_clip(**overrides):
     values = dict(vocab_size=300, context_length=16, width=64, heads=4, layers=2, embed_dim=32)
     return CLIPTextConfig(**{**values, **overrides})
+
+
+def tiny_minilm(**overrides):
+    """all-MiniLM-L6-v2's vocabulary (so its real tokenizer fits), everything else small."""
+    values = dict(width=32, heads=4, layers=2, intermediate=64, max_positions=64, max_seq_length=64)
+    return MiniLMConfig(**{**values, **overrides})
 
 
 def tiny_vq(**overrides):

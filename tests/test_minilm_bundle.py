@@ -1,0 +1,123 @@
+"""A bundle whose text encoder is a minilm component: the manifest's text_encoder, the engine's caption features,
+the rules that keep features and models matched, and CLIP bundles written before the field existed."""
+
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from convert import minilm as convert_minilm
+from t2mjax import bundle, caption_features, constraints, minilm
+from t2mjax.captions import CaptionEncoder, SentenceEncoder
+from t2mjax.engine import Engine
+from t2mjax.testing.configs import tiny_minilm
+from t2mjax.testing.synthetic import build_synthetic_bundle, synthetic_parts, synthetic_stats
+
+LAYOUT = {"root_mode": "absolute", "face_sign": -1.0, "fps": 30.0}
+
+
+def minilm_parts(gpt_kind="minilm", controller_kind="minilm"):
+    """The tiny synthetic parts with a tiny random MiniLM (the real tokenizer) in place of CLIP."""
+    parts = synthetic_parts("tiny")
+    parts.pop("clip")
+    cfg = tiny_minilm(width=parts["gpt"][1].clip_dim)
+    tokenizer = json.loads(convert_minilm.locate().read(convert_minilm.TOKENIZER))
+    variables = jax.tree_util.tree_map(np.asarray, jax.jit(minilm.init, static_argnums=1)(jax.random.key(5), cfg))
+    parts["minilm"] = (variables, cfg, {"tokenizer": tokenizer})
+    for name, kind in (("gpt", gpt_kind), ("controller", controller_kind)):
+        variables, component_cfg, meta = parts[name]
+        parts[name] = (variables, component_cfg, {**meta, "caption_features": {"kind": kind}})
+    return parts
+
+
+@pytest.fixture(scope="module")
+def minilm_bundle(tmp_path_factory):
+    return bundle.save_bundle(tmp_path_factory.mktemp("b") / "bundle", minilm_parts(), synthetic_stats(), LAYOUT, {})
+
+
+@pytest.fixture(scope="module")
+def clip_bundle(tmp_path_factory):
+    return build_synthetic_bundle(tmp_path_factory.mktemp("c") / "clip")
+
+
+def copy_of(loaded, tmp_path):
+    return shutil.copytree(loaded.path, tmp_path / "copy")
+
+
+def test_the_manifest_names_the_text_encoder(minilm_bundle, clip_bundle):
+    assert minilm_bundle.manifest[bundle.TEXT_ENCODER] == "minilm"
+    assert clip_bundle.manifest[bundle.TEXT_ENCODER] == "clip"
+
+
+def test_the_engine_reads_captions_with_the_bundles_minilm(minilm_bundle):
+    engine = Engine.load(minilm_bundle.path)
+    assert engine.text_kind == "minilm" and isinstance(engine.captions, SentenceEncoder)
+    component = minilm_bundle.components["minilm"]
+    direct = SentenceEncoder.from_component(component.variables, component.config, component.meta)
+    features = engine.encode(["a person walks forward", "someone jogs quickly"])
+    np.testing.assert_allclose(features, direct.encode(["a person walks forward", "someone jogs quickly"]),
+                               atol=1e-6, rtol=0)
+    np.testing.assert_allclose(np.linalg.norm(features, axis=-1), 1.0, atol=1e-6)
+    assert not engine._own_controller_features  # the controller reads the GPT's (MiniLM's) features
+    clip, = engine.generate(["a person walks forward"], [constraints.parse_waypoints("0,0,0;63,1,1")], 64,
+                            jax.random.key(0))
+    assert clip.features.shape == (64, 369) and np.isfinite(clip.features).all()
+
+
+def test_a_clip_bundle_without_the_field_behaves_as_before(clip_bundle, tmp_path):
+    directory = copy_of(clip_bundle, tmp_path)
+    manifest = json.loads((directory / bundle.MANIFEST).read_text())
+    del manifest[bundle.TEXT_ENCODER]  # as bundles written before the field
+    (directory / bundle.MANIFEST).write_text(json.dumps(manifest))
+    old = Engine.load(directory)
+    assert old.text_kind == "clip" and type(old.captions) is CaptionEncoder
+    caption = ["a person walks in a circle"]
+    reference = CaptionEncoder(clip_bundle.variables("clip"), clip_bundle.config("clip")).encode(caption)
+    np.testing.assert_array_equal(old.encode(caption), reference)
+
+
+def test_the_field_must_name_the_bundles_text_component(clip_bundle, tmp_path):
+    directory = copy_of(clip_bundle, tmp_path)
+    manifest = json.loads((directory / bundle.MANIFEST).read_text())
+    (directory / bundle.MANIFEST).write_text(json.dumps({**manifest, bundle.TEXT_ENCODER: "minilm"}))
+    with pytest.raises(ValueError, match=r"text_encoder must name the bundle's text component .* got 'minilm'"):
+        bundle.load_bundle(directory)
+
+
+@pytest.mark.parametrize("gpt_kind,controller_kind,message", [
+    ("clip", "minilm", "the gpt was trained on 'clip' caption features, but the bundle's text encoder is a minilm"),
+    ("minilm", "seeded", "the controller was trained on 'seeded' caption features, but the bundle's text encoder"),
+])
+def test_features_must_be_the_ones_the_models_were_trained_on(tmp_path, gpt_kind, controller_kind, message):
+    with pytest.raises(ValueError, match=message):
+        bundle.save_bundle(tmp_path / "b", minilm_parts(gpt_kind, controller_kind), synthetic_stats(), LAYOUT, {})
+
+
+def test_a_minilm_trained_gpt_needs_the_minilm_component(tmp_path):
+    parts = synthetic_parts("tiny")
+    variables, cfg, meta = parts["gpt"]
+    parts["gpt"] = (variables, cfg, {**meta, "caption_features": {"kind": "minilm"}})
+    with pytest.raises(ValueError, match="the gpt was trained on all-MiniLM-L6-v2 caption features .* no minilm"):
+        bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), LAYOUT, {})
+
+
+def test_one_text_encoder_and_matching_widths(tmp_path):
+    parts = minilm_parts()
+    parts["clip"] = synthetic_parts("tiny")["clip"]
+    with pytest.raises(ValueError, match="one text encoder: clip or minilm, not both"):
+        bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), LAYOUT, {})
+    parts = minilm_parts()
+    variables, cfg, meta = parts["minilm"]
+    narrow = tiny_minilm(width=16)
+    parts["minilm"] = (minilm.init(jax.random.key(0), narrow), narrow, meta)
+    with pytest.raises(ValueError, match="gpt.clip_dim 32 must equal minilm.width 16"):
+        bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), LAYOUT, {})
+
+
+def test_minilm_features_need_a_minilm_encoder(clip_bundle):
+    clip_encoder = CaptionEncoder(clip_bundle.variables("clip"), clip_bundle.config("clip"))
+    with pytest.raises(ValueError, match="its caption features are all-MiniLM-L6-v2's"):
+        caption_features.controller_caption_features(["a person walks"], {"caption_features": {"kind": "minilm"}},
+                                                     32, clip_encoder)
