@@ -90,7 +90,8 @@ def markdown(rows, count):
     lines = [
         "# Caption neighbours: all-MiniLM-L6-v2 on the captured corpus' captions",
         "",
-        f"`.venv/bin/python -m bench.caption_neighbours` (weights sha256 {convert_minilm.KNOWN_SHA256['model.safetensors'][:12]}...). "
+        f"`.venv/bin/python -m bench.caption_neighbours` (weights sha256 "
+        f"{convert_minilm.KNOWN_SHA256[convert_minilm.WEIGHTS][:12]}...). "
         f"Corpus: the {count} unique captions of `t2mjax.data.label_captions.caption_table()` (10 contents x 7 "
         "styles of Bandai-Namco-2, 11 template paraphrases each). Each query is encoded with t2mjax.minilm and its "
         f"{NEIGHBOURS} nearest corpus captions by cosine similarity are listed with their content / style labels. "

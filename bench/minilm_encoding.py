@@ -12,6 +12,7 @@ on the host, tokenisation included:
   caption per call in its own length bucket (what makes a caption's feature independent of its batch mates);
 - torch: the reference's tokenizer + BertModel + mean pooling + L2 norm under no_grad.
 The three run in alternation (bench.timing.measure_interleaved), so a shared machine's drift hits them alike.
+Threads as bench/run.py: torch.set_num_threads(os.cpu_count()) with OMP_WAIT_POLICY=PASSIVE.
 """
 
 import argparse
@@ -21,15 +22,19 @@ import sys
 import tempfile
 import time
 
-import jax
-import numpy as np
-import torch
+# As bench/run.py: torch's spin-waiting OpenMP threads stall on a shared machine (1.2 s for one caption at a
+# load of 11); passive waiting removes that.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-from bench.timing import machine, measure_interleaved
-from convert import minilm as convert_minilm
-from t2mjax import minilm
-from t2mjax.captions import SentenceEncoder
-from tests.reference import minilm as reference
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bench.timing import machine, measure_interleaved  # noqa: E402
+from convert import minilm as convert_minilm  # noqa: E402
+from t2mjax import minilm  # noqa: E402
+from t2mjax.captions import SentenceEncoder  # noqa: E402
+from tests.reference import minilm as reference  # noqa: E402
 
 SUBJECTS = ("a person", "someone", "an old man", "a young woman", "the dancer", "a tired soldier", "a child")
 ACTIONS = ("walks forward", "jogs quickly", "runs in a circle", "shuffles slowly", "turns left and walks back",
@@ -52,6 +57,7 @@ def main(argv=None):
     parser.add_argument("--budget-s", type=float, default=60.0)
     parser.add_argument("--out", help="write the JSON here as well as to stdout")
     args = parser.parse_args(argv)
+    torch.set_num_threads(os.cpu_count())  # XLA's CPU client uses every core too
 
     variables, cfg, meta = convert_minilm.load_encoder()
     variables = jax.device_put(variables)
@@ -95,6 +101,7 @@ def main(argv=None):
         "weights_sha256": meta["source"]["sha256"],
         "jax_device": str(jax.devices()[0]), "jax_version": jax.__version__,
         "torch_version": torch.__version__, "torch_threads": torch.get_num_threads(),
+        "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
         "cpu_count": os.cpu_count(), "machine": machine(), "load_average_at_end": os.getloadavg(),
         "results": results,
     }

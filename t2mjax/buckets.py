@@ -6,7 +6,7 @@ Every bucket rule of the project lives here, so the compile-count discipline has
 FRAME_BUCKETS = (64, 128, 256, 400, 600)
 WAYPOINT_BUCKETS = (16, 64, 256)
 CONTEXT_BUCKETS = (16, 32)  # CLIP token lengths below the full context
-SENTENCE_BUCKETS = (16, 32, 64, 128)  # MiniLM token lengths below its max_seq_length
+SENTENCE_BUCKETS = (8, 16, 24, 32, 48, 64, 96, 128, 192)  # MiniLM lengths below max_seq_length
 TOKEN_MULTIPLE = 16  # VQ decode: token counts round up to a multiple of this
 
 

@@ -90,8 +90,8 @@ def bundle_encoder(loaded):
 
 
 def features_of(encoder, items):
-    """(features [B, C], names) from an encoder (CaptionEncoder, SentenceEncoder or text_table.TableEncoder): strings are encoded
-    (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""
+    """(features [B, C], names) from an encoder (CaptionEncoder, SentenceEncoder or text_table.TableEncoder):
+    strings are encoded (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""
     texts = [item for item in items if isinstance(item, str)]
     encoded = iter(encoder.encode(texts)) if texts else iter(())
     rows, names = [], []

@@ -43,8 +43,9 @@ class Engine:
         missing = [name for name in COMPONENTS if name not in loaded.components]
         text = [name for name in TEXT_COMPONENTS if name in loaded.components]
         if missing or not text:
+            missing += [] if text else [" or ".join(TEXT_COMPONENTS)]
             raise ValueError(f"bundle {loaded.path}: components: the engine needs {list(COMPONENTS)} and one of "
-                             f"{list(TEXT_COMPONENTS)}; missing {missing + ([] if text else [' or '.join(TEXT_COMPONENTS)])}")
+                             f"{list(TEXT_COMPONENTS)}; missing {missing}")
         self.bundle = loaded
         # The manifest names it (bundles from before that field: the one text component they hold).
         self.text_kind = loaded.manifest.get(bundle_io.TEXT_ENCODER, text[0])

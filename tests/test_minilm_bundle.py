@@ -121,3 +121,14 @@ def test_minilm_features_need_a_minilm_encoder(clip_bundle):
     with pytest.raises(ValueError, match="its caption features are all-MiniLM-L6-v2's"):
         caption_features.controller_caption_features(["a person walks"], {"caption_features": {"kind": "minilm"}},
                                                      32, clip_encoder)
+
+
+def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
+    from t2mjax import default_model, text_table
+
+    engine = Engine.load(default_model.DEFAULT_DIR)
+    assert bundle.TEXT_ENCODER not in engine.bundle.manifest  # written before the field
+    assert engine.text_kind == "text" and isinstance(engine.captions, text_table.TableEncoder)
+    index, _ = engine.captions.match("a person walks forward")
+    assert engine.captions.cfg.captions[index] == "A person walks forward and picks something up from the ground"
+    np.testing.assert_array_equal(engine.encode(["a person walks forward"])[0], engine.captions.table[index])

@@ -101,7 +101,8 @@ def test_pooling_it_does_not_implement(model_dir, tmp_path):
     path = folder / "1_Pooling" / "config.json"
     pooling = json.loads(path.read_text())
     path.write_text(json.dumps({**pooling, "pooling_mode_mean_tokens": False, "pooling_mode_cls_token": True}))
-    with pytest.raises(ValueError, match=re.escape(str(path)) + r": mean pooling .* turns on \['pooling_mode_cls_token'\]"):
+    with pytest.raises(ValueError,
+                       match=re.escape(str(path)) + r": mean pooling .* turns on \['pooling_mode_cls_token'\]"):
         convert_minilm.load_encoder(str(folder))
 
 

@@ -23,8 +23,9 @@ CAPTIONS = [
     "he kicks a ball", "a zombie staggers toward the camera",
     # unicode and accents
     "café au lait, naïve façade, über-cool jalapeño", "Ångström résumé coöperate", "ÉLAN VITAL À LA MODE",
-    "一个人向前走", "人が前に歩く", "человек идёт вперёд", "شخص يمشي إلى الأمام", "사람이 앞으로 걷는다",
-    "a person walks 🏃‍♂️ then rests 😴", "ǅemal ﬁnds ﬂowers", "crème brûlée\u00a0and\u2009thin spaces",
+    "一个人向前走", "人が前に歩く", "человек идёт вперёд", "شخص يمشي إلى الأمام",
+    "사람이 앞으로 걷는다", "a person walks 🏃‍♂️ then rests 😴", "ǅemal ﬁnds ﬂowers",
+    "crème brûlée\u00a0and\u2009thin spaces",
     "zero\u200bwidth joiner", "combining accents: e\u0301 a\u0300 o\u0308",
     # punctuation and odd spacing
     "walk!!!", "...", "a person -- walks; (slowly) [forward] {quietly}?", "don't stop: it's 3:45pm, y'know",
