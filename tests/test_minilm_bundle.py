@@ -132,3 +132,25 @@ def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
     index, _ = engine.captions.match("a person walks forward")
     assert engine.captions.cfg.captions[index] == "A person walks forward and picks something up from the ground"
     np.testing.assert_array_equal(engine.encode(["a person walks forward"])[0], engine.captions.table[index])
+
+
+def test_t2mjax_bundle_assembles_a_minilm_bundle(tmp_path, capsys):
+    from t2mjax import assemble, cli, components
+
+    parts = minilm_parts()
+    paths = {}
+    for name, (variables, cfg, meta) in parts.items():
+        paths[name] = str(components.save(tmp_path / name, name, variables, cfg, meta).path)
+    stats_dir = tmp_path / "stats"
+    stats_dir.mkdir()
+    for name, array in synthetic_stats().items():
+        np.save(stats_dir / f"{name}.npy", array)
+    argv = ["bundle", "--out", str(tmp_path / "b"), "--stats", str(stats_dir)]
+    for name in ("vq", "gpt", "controller", "minilm"):
+        argv += [f"--{name}", paths[name]]
+    assert cli.main(argv) == 0
+    assert bundle.load_bundle(tmp_path / "b").manifest[bundle.TEXT_ENCODER] == "minilm"
+    clip_dir = str(components.save(tmp_path / "clip", "clip", *synthetic_parts("tiny")["clip"]).path)
+    with pytest.raises(ValueError, match="the gpt was trained on all-MiniLM-L6-v2 caption features"):
+        assemble.assemble_bundle(tmp_path / "c", vq=paths["vq"], gpt=paths["gpt"], controller=paths["controller"],
+                                 stats=str(stats_dir), clip=clip_dir)
