@@ -7,6 +7,7 @@ FRAME_BUCKETS = (64, 128, 256, 400, 600)
 WAYPOINT_BUCKETS = (16, 64, 256)
 CONTEXT_BUCKETS = (16, 32)  # CLIP token lengths below the full context
 TOKEN_MULTIPLE = 16  # VQ decode: token counts round up to a multiple of this
+MAX_BATCH = 1024  # the largest batch one call pads to: beyond it a request allocates gigabytes before failing
 
 
 def _first_fitting(value, buckets, limit):

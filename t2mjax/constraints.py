@@ -7,10 +7,11 @@ The API follows the published model card:
     cl = ConstraintList.empty()
     cl = cl.append(100, JOINT_ROOT_XZ, ROOT_XZ, np.array([1.5, 4.0], np.float32))
 
-Targets are metres on the ground plane, +Z forward; frames are integer indices in [0, T-1]. T is not known
-while a list is built, so the upper bound is checked by `validate(T)` / `to_arrays(T, ...)`; every other rule
-is checked by `append`. Appending an exact duplicate (same frame, same target) returns the list unchanged;
-the same frame with a different target is an error.
+Targets are metres on the ground plane, +Z forward, at most MAX_TARGET_M from the origin on each axis; frames
+are integer indices in [0, T-1]. T is not known while a list is built, so the upper bound is checked by
+`validate(T)` / `to_arrays(T, ...)`; every other rule is checked when a Constraint or a ConstraintList is made,
+however it is made (`append`, `from_dict`, or the constructors directly). Appending an exact duplicate (same
+frame, same target) returns the list unchanged; the same frame with two targets is an error.
 
 Kimodo's `constraints.json` files (list of entries with a "type") are read by `load_kimodo_constraints`:
 `root2d` entries become a ConstraintList, every other entry (fullbody, end effectors, ...) is returned
@@ -32,6 +33,9 @@ KNOWN_JOINTS = (JOINT_ROOT_XZ,)
 KNOWN_KINDS = (ROOT_XZ,)
 
 SCHEMA = "t2mjax.constraints/1"
+# 100 km: float32 still places a target to the centimetre there, and the controller's squared distances stay
+# far from overflow (a 1e30 m target came back as a NaN clip).
+MAX_TARGET_M = 1e5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,6 +46,11 @@ class Constraint:
     joint: str
     kind: str
     value: tuple[float, float]
+
+    def __post_init__(self):
+        frame, value = _check_item(self.frame, self.joint, self.kind, self.value, "constraint")
+        object.__setattr__(self, "frame", frame)
+        object.__setattr__(self, "value", value)
 
 
 def _check_frame(frame, field):
@@ -62,7 +71,24 @@ def _check_value(value, field):
         raise ValueError(f"{field}: target must have shape (2,) = (x, z), got shape {array.shape}")
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{field}: target must be finite, got {array.tolist()}")
+    if np.any(np.abs(array) > MAX_TARGET_M):
+        raise ValueError(f"{field}: target {array.tolist()} is more than MAX_TARGET_M = {MAX_TARGET_M:g} m from the "
+                         f"origin on an axis")
     return (float(array[0]), float(array[1]))
+
+
+def _check_item(frame, joint, kind, value, field):
+    """Every rule of one constraint: (frame, (x, z)) as checked values."""
+    if joint not in KNOWN_JOINTS:
+        raise ValueError(f"{field}: unknown joint {joint!r}; known joints: {KNOWN_JOINTS}")
+    if kind not in KNOWN_KINDS:
+        raise ValueError(f"{field}: unknown kind {kind!r}; known kinds: {KNOWN_KINDS}")
+    return _check_frame(frame, field), _check_value(value, field)
+
+
+def _same_frame_error(field, item, index, existing):
+    return ValueError(f"{field}: frame {item.frame} already has target {list(existing.value)} (constraints[{index}]);"
+                      f" the same frame cannot have two different targets, got {list(item.value)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,26 +97,37 @@ class ConstraintList:
 
     items: tuple[Constraint, ...] = ()
 
+    def __post_init__(self):
+        # Built directly, a list gets the same rules as one built by append (a NaN target, a negative frame or
+        # two entries on one frame must not reach the jitted passes).
+        if not isinstance(self.items, tuple):
+            raise ValueError(f"constraints: items must be a tuple of Constraint, got {type(self.items).__name__}")
+        seen = {}
+        for index, item in enumerate(self.items):
+            field = f"constraints[{index}]"
+            if not isinstance(item, Constraint):  # a Constraint checked its own rules when it was made
+                raise ValueError(f"{field}: expected a Constraint, got {type(item).__name__}")
+            slot = (item.frame, item.joint, item.kind)
+            if slot in seen:
+                if self.items[seen[slot]].value != item.value:
+                    raise _same_frame_error(field, item, seen[slot], self.items[seen[slot]])
+                raise ValueError(f"{field}: repeats constraints[{seen[slot]}] (frame {item.frame}); each frame once")
+            seen[slot] = index
+
     @classmethod
     def empty(cls):
         return cls(())
 
     def append(self, frame, joint, kind, value):
         field = f"constraints[{len(self.items)}]"
-        if joint not in KNOWN_JOINTS:
-            raise ValueError(f"{field}: unknown joint {joint!r}; known joints: {KNOWN_JOINTS}")
-        if kind not in KNOWN_KINDS:
-            raise ValueError(f"{field}: unknown kind {kind!r}; known kinds: {KNOWN_KINDS}")
-        item = Constraint(_check_frame(frame, field), joint, kind, _check_value(value, field))
+        frame, value = _check_item(frame, joint, kind, value, field)
+        item = Constraint(frame, joint, kind, value)
         for index, existing in enumerate(self.items):
             if (existing.frame, existing.joint, existing.kind) != (item.frame, item.joint, item.kind):
                 continue
             if existing.value == item.value:
                 return self
-            raise ValueError(
-                f"{field}: frame {item.frame} already has target {list(existing.value)} (constraints[{index}]);"
-                f" the same frame cannot have two different targets, got {list(item.value)}"
-            )
+            raise _same_frame_error(field, item, index, existing)
         return ConstraintList(self.items + (item,))
 
     def __len__(self):

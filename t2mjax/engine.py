@@ -202,6 +202,7 @@ class Engine:
         recompose as it is (what Engine.stream yields).
         """
         captions = requests.check_captions(captions)
+        min_batch = requests.check_batch_size(min_batch)
         constraint_lists = list(constraint_lists)
         if len(constraint_lists) != len(captions):
             raise ValueError(f"constraint_lists: got {len(constraint_lists)} lists for {len(captions)} captions")
@@ -228,6 +229,10 @@ class Engine:
 
     @staticmethod
     def _clip(host, index, name, length, waypoints, rounds, notes=()):
+        if not (np.isfinite(host.features[index, :length]).all() and np.isfinite(host.joints[index, :length]).all()):
+            # Every request rule should rule this out; a clip of NaNs must not pass as a result.
+            raise ValueError(f"captions[{index}]: the generated clip holds NaN or inf values; the request passed "
+                               f"every rule, so this is a bug: please report the caption, waypoints, T and key")
         return Clip(caption=name, features=host.features[index, :length].astype(np.float32),
                     joints=host.joints[index, :length].astype(np.float32), valid_len=int(host.valid_len[index]),
                     path=host.P[index, :length], head=host.head[index, :length], delta=host.delta[index, :length],

@@ -17,13 +17,23 @@ from t2mjax.constraints import ConstraintList
 
 def check_key(key, field="key"):
     """One PRNG key as uint32 [2] (jax.random.PRNGKey(seed) or jax.random.key(seed))."""
+    expected = f"{field}: expected one PRNG key (jax.random.PRNGKey(seed) or jax.random.key(seed))"
     if hasattr(key, "dtype") and jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key):
         key = jax.random.key_data(key)
-    key = jnp.asarray(key)
+    try:
+        key = jnp.asarray(key)
+    except (TypeError, ValueError):  # a str, None, a ragged list: nothing jax can hold
+        raise ValueError(f"{expected}, got {type(key).__name__} {key!r:.60}") from None
     if key.shape != (2,) or key.dtype != jnp.uint32:
-        raise ValueError(f"{field}: expected one PRNG key (jax.random.PRNGKey(seed) or jax.random.key(seed)), "
-                         f"got shape {key.shape} dtype {key.dtype}")
+        raise ValueError(f"{expected}, got shape {key.shape} dtype {key.dtype}")
     return key
+
+
+def check_batch_size(size, field="min_batch"):
+    """A padded batch size: an integer in [1, buckets.MAX_BATCH] (a larger one would allocate without end)."""
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 1 <= size <= buckets.MAX_BATCH:
+        raise ValueError(f"{field}: must be an integer in [1, {buckets.MAX_BATCH}], got {size!r}")
+    return int(size)
 
 
 def row_keys(key, batch, padded):
@@ -56,6 +66,9 @@ def check_captions(captions, field="captions"):
     captions = list(captions)
     if not captions:
         raise ValueError(f"{field}: the list is empty; at least one caption is required")
+    if len(captions) > buckets.MAX_BATCH:
+        raise ValueError(f"{field}: {len(captions)} captions is more than the {buckets.MAX_BATCH} one call takes; "
+                         f"split the list")
     return [check_caption(caption, f"{field}[{index}]") for index, caption in enumerate(captions)]
 
 

@@ -51,7 +51,8 @@ def test_constraint_json_parses_or_names_the_rule(data):
 
 
 @SETTINGS
-@given(st.lists(st.tuples(st.integers(0, 10**4), st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)), max_size=6))
+@given(st.lists(st.tuples(st.integers(0, 10**4), st.floats(-constraints.MAX_TARGET_M, constraints.MAX_TARGET_M),
+                          st.floats(-constraints.MAX_TARGET_M, constraints.MAX_TARGET_M)), max_size=6))
 def test_constraint_json_round_trips_every_valid_list(rows):
     try:
         built = constraints.from_waypoints(rows)
