@@ -37,8 +37,14 @@ def harmless_globals():
     return [argparse.Namespace, core.scalar, core._reconstruct, np.ndarray, np.dtype, *dtype_classes]
 
 
+# Advice in torch's and numpy's messages that would have a user load the file unsafely; never passed on.
+UNSAFE_ADVICE = ("weights_only", "allow_pickle", "trust the source")
+
+
 def _first_line(error):
-    return str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    """The first line of an error's message, or its type name when that line gives unsafe advice."""
+    line = str(error).strip().splitlines()[0] if str(error).strip() else ""
+    return type(error).__name__ if not line or any(advice in line for advice in UNSAFE_ADVICE) else line
 
 
 def load_checkpoint(path, trusted=False):
@@ -67,7 +73,8 @@ def load_checkpoint(path, trusted=False):
                 f"{path}: the checkpoint pickles {', '.join(blocked)} beside its tensors; t2mjax loads checkpoints "
                 f"with torch's weights_only=True, which refuses such objects because unpickling them can run code. "
                 f"If you trust this file, convert it with {TRUST_FLAG}.") from None
-        raise ValueError(f"{path}: not a readable PyTorch checkpoint ({_first_line(error)})") from None
+        raise ValueError(f"{path}: not a readable PyTorch checkpoint: truncated, damaged or not written by "
+                         f"torch.save ({_first_line(error)})") from None
     except (RuntimeError, EOFError, OSError, ValueError) as error:
         raise ValueError(f"{path}: not a readable PyTorch checkpoint: truncated, damaged or not written by "
                          f"torch.save ({type(error).__name__}: {_first_line(error)})") from None

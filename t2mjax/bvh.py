@@ -23,11 +23,10 @@ and write_bvh measures the difference and refuses above `tolerance_m` rather tha
 """
 
 import os
-import tempfile
 
 import numpy as np
 
-from t2mjax import kinematics, skeleton
+from t2mjax import kinematics, skeleton, staged_files
 
 J = skeleton.NUM_JOINTS
 ROTATION_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
@@ -142,7 +141,7 @@ def _hierarchy_lines(offsets, parents, names):
     return lines
 
 
-def write_bvh(path, joints, global_rot_mats, fps=30, units="m", rest_joints=None, tolerance_m=1e-3):
+def write_bvh(path, joints, global_rot_mats, fps=30, units="m", rest_joints=None, tolerance_m=1e-3, replace=True):
     """Write a somaskel30 motion as BVH; returns the largest joint deviation in metres of what was written.
 
     joints [T, 30, 3] and global_rot_mats [T, 30, 3, 3] are world positions (m) and rotations (column
@@ -177,10 +176,13 @@ def write_bvh(path, joints, global_rot_mats, fps=30, units="m", rest_joints=None
     lines += ["MOTION", f"Frames: {len(joints)}", f"Frame Time: {1.0 / fps:.9f}"]
     lines += [_numbers(row) for row in rows]
     path = os.path.abspath(path)
-    handle, staging = tempfile.mkstemp(prefix=".bvh-", dir=os.path.dirname(path))
-    with os.fdopen(handle, "w") as stream:
-        stream.write("\n".join(lines) + "\n")
-    os.replace(staging, path)
+    staging = staged_files.staging_path(path)
+    try:
+        staging.write_text("\n".join(lines) + "\n")
+    except OSError as error:  # a full disk: one line naming the file, no partial file left
+        staging.unlink(missing_ok=True)
+        raise ValueError(f"{path}: could not write the BVH ({error.strerror or type(error).__name__})") from None
+    staged_files.commit(staging, path, replace=replace)
     return deviation
 
 

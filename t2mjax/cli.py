@@ -74,6 +74,9 @@ def parse_job(job, index, default_frames=DEFAULT_FRAMES):
     name = job.get("name", f"job{index:05d}")
     if not isinstance(name, str) or not name or os.sep in name or name.startswith(".") or name != name.strip():
         raise ValueError(f"name must be a plain file name, got {name!r}")
+    from t2mjax import staged_files  # os only
+
+    staged_files.check_stem(name, "name")
     return {"caption": caption, "waypoints": waypoints, "frames": frames, "seed": seed, "name": name}
 
 
@@ -216,7 +219,12 @@ def run_render(args):
 
 def run_train(args):
     trainer = _library_function(f"train.{args.component}", "main", "train")
-    return trainer(args.trainer_args)
+    try:
+        return trainer(args.trainer_args)
+    except KeyboardInterrupt as interrupt:  # train.loop.Interrupted says where the checkpoint is
+        print(f"t2mjax train {args.component}: {interrupt or 'interrupted before any checkpoint was written'}",
+              file=sys.stderr)
+        return 130
 
 
 def run_bundle(args):
@@ -245,6 +253,20 @@ def _bundle_or_default(bundle):
     from t2mjax import default_model  # no numpy or jax: finding a path only
 
     return default_model.resolve(bundle)
+
+
+def _default_limits():
+    """(" (N for BUNDLE)", ...) of the bundle a command without --bundle runs on, for --help; blanks when
+    there is none to read (the limits are the loaded bundle's: t2mjax-small's are not the converted model's)."""
+    from t2mjax import default_model  # json only
+
+    try:
+        bundle = default_model.resolve(None)
+        frames, waypoints = default_model.limits(bundle)
+    except (FileNotFoundError, ValueError):
+        return "", ""
+    name = default_model.NAME if default_model.is_default(bundle) else f"${BUNDLE_ENV} {bundle}"
+    return f" ({frames} for {name})", f" ({waypoints} for {name})"
 
 
 def _add_bundle(parser):
@@ -285,12 +307,13 @@ def build_parser():
                                    description="Generate one motion along waypoints.")
     _add_bundle(generate)
     generate.add_argument("--caption", required=True, type=argtypes.caption_text, help="text prompt")
+    max_frames, max_waypoints = _default_limits()
     generate.add_argument("--waypoints", type=_waypoints_type, default=None,
                           help="'frame,x,z;...' in frames and metres, e.g. '0,0,0;100,1.5,4;199,0,8'; frames in "
-                               "[0, T-1], at most the bundle's max_waypoints (300 for the shipped controllers)")
+                               f"[0, T-1], at most the bundle's max_waypoints{max_waypoints}")
     generate.add_argument("--frames", type=argtypes.positive_int, default=DEFAULT_FRAMES,
                           help=f"number of frames T at 30 fps (default {DEFAULT_FRAMES}), at most the bundle's "
-                               f"max_frames (600)")
+                               f"max_frames{max_frames}")
     generate.add_argument("--seed", type=argtypes.seed_int, default=0, help="PRNG seed (default 0)")
     generate.add_argument("--out", required=True, type=argtypes.suffix(".npz"), help="output clip .npz")
     generate.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="also render an .mp4")

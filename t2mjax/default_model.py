@@ -5,6 +5,7 @@ generates real motion with no argument. Its card (CARD.md beside the manifest) o
 a "> " quote, which the demo shows as its banner.
 """
 
+import json
 import os
 import pathlib
 
@@ -52,3 +53,17 @@ def summary(bundle_dir):
         if line.startswith("> "):
             return line[2:].strip()
     return None
+
+
+def limits(bundle_dir):
+    """(max_frames, max_waypoints) of a bundle's controller, read from its component.json (JSON only, no numpy);
+    ValueError naming the file when the bundle does not say."""
+    manifest = pathlib.Path(bundle_dir) / MANIFEST
+    try:
+        entry = json.loads(manifest.read_text(encoding="utf-8"))["components"]["controller"]
+        component = pathlib.Path(bundle_dir) / entry["dir"] / "component.json"
+        config = json.loads(component.read_text(encoding="utf-8"))["config"]
+        return int(config["max_frames"]), int(config["max_waypoints"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ValueError(f"bundle {bundle_dir}: its controller's limits cannot be read ({type(error).__name__}: "
+                         f"{error})") from None

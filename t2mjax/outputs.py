@@ -16,17 +16,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import buckets, motion
+from t2mjax import buckets, motion, staged_files
 from t2mjax.constraints import ConstraintList
 
 DEFAULT_BATCH_SIZE = 16
 CLIP_SUFFIX = ".npz"
+BATCH_LOCK_NAME = "t2mjax-batch"  # held as .t2mjax-batch.lock in the output folder while a batch runs
 
 
-def save_clip(path, clip_result, seed=None, fps=30.0, job=None):
+def save_clip(path, clip_result, seed=None, fps=30.0, job=None, replace=True):
     """clip.npz: features [T, 369], joints [T, 30, 3], valid_len, controller_path [T, 2] (P), head, delta,
     waypoints [K, 3], caption, tokens, fps, follow_up_rounds, notes (and seed, job when given). The keys are the
-    ones t2mjax.render.render_clip_file reads."""
+    ones t2mjax.render.render_clip_file reads. replace=False keeps a file that exists by the time it is written
+    (staged_files.commit)."""
     arrays = dict(features=clip_result.features, joints=clip_result.joints, valid_len=np.int32(clip_result.valid_len),
                   controller_path=clip_result.path, head=clip_result.head, delta=clip_result.delta,
                   waypoints=clip_result.waypoints, caption=np.str_(clip_result.caption), tokens=clip_result.tokens,
@@ -38,16 +40,20 @@ def save_clip(path, clip_result, seed=None, fps=30.0, job=None):
         arrays["job"] = np.str_(job)
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    staging = path.with_name(f".{path.stem}.partial.npz")
+    staging = staged_files.staging_path(path)
     try:
         np.savez(staging, **arrays)
-        os.replace(staging, path)
-    finally:
+    except OSError as error:  # a full disk, a file-size limit: one line naming the file, no partial file left
         staging.unlink(missing_ok=True)
-    return path
+        raise ValueError(f"{path}: could not write the clip ({error.strerror or type(error).__name__}); nothing "
+                         f"was left under that name") from None
+    except BaseException:
+        staging.unlink(missing_ok=True)
+        raise
+    return staged_files.commit(staging, path, replace=replace)
 
 
-def write_bvh_for(path, features, joints, fps=30.0, units="m"):
+def write_bvh_for(path, features, joints, fps=30.0, units="m", replace=True):
     """BVH of a generated clip: the root from `joints`, the limbs from the features' global rotations.
 
     Generated positions and rot6d are predicted separately and disagree, so the file holds the pose the
@@ -56,7 +62,8 @@ def write_bvh_for(path, features, joints, fps=30.0, units="m"):
     from t2mjax import bvh
 
     rotations = np.asarray(motion.global_rotations(jnp.asarray(features)), np.float64)
-    return bvh.write_bvh(path, np.asarray(joints, np.float64), rotations, fps=fps, units=units, tolerance_m=None)
+    return bvh.write_bvh(path, np.asarray(joints, np.float64), rotations, fps=fps, units=units, tolerance_m=None,
+                         replace=replace)
 
 
 def check_output_paths(paths, force=False):
@@ -67,6 +74,7 @@ def check_output_paths(paths, force=False):
         if path is None:
             continue
         target = pathlib.Path(path)
+        staged_files.check_stem(target.stem, f"{label} {path}: the file name")
         if target.is_dir():
             raise ValueError(f"{label} {path}: is a directory; give a file name")
         if target.exists() and not force:
@@ -101,6 +109,21 @@ def _check_renderer():
                          f" {error}") from None
 
 
+def check_limits(bundle_dir, frames, waypoints):
+    """--frames and --waypoints against the bundle's own limits (read from its files, before it is loaded)."""
+    from t2mjax import default_model
+
+    try:
+        max_frames, max_waypoints = default_model.limits(bundle_dir)
+    except ValueError:  # a damaged bundle: its loader names what is wrong more precisely
+        return
+    if frames > max_frames:
+        raise ValueError(f"--frames {frames}: more than this bundle's max_frames = {max_frames} ({bundle_dir})")
+    if waypoints is not None and len(waypoints) > max_waypoints:
+        raise ValueError(f"--waypoints: {len(waypoints)} waypoints, more than this bundle's max_waypoints = "
+                         f"{max_waypoints} ({bundle_dir})")
+
+
 def print_notes(name, clip_result):
     for note in clip_result.notes:
         print(f"{name}: {note}")
@@ -112,21 +135,28 @@ def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=Non
     before the bundle is loaded. Returns the Clip."""
     from t2mjax.engine import Engine
 
-    check_output_paths({"--out": out, "--mp4": mp4, "--gif": gif, "--bvh": bvh}, force)
-    engine = Engine.load(bundle_dir)
-    waypoints = ConstraintList.empty() if waypoints is None else waypoints
-    result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)], cleanup=cleanup)[0]
-    save_clip(out, result, seed=seed, fps=engine.fps)
-    print(f"{out}: {frames} frames, valid {result.valid_len}, {len(result.tokens)} body tokens "
-          f"({result.follow_up_rounds} follow-up rounds)")
-    print_notes(out, result)
-    if mp4 or gif:
-        from t2mjax import render
+    paths = {"--out": out, "--mp4": mp4, "--gif": gif, "--bvh": bvh}
+    checked = check_output_paths(paths, force)
+    check_limits(bundle_dir, frames, waypoints)
+    # A second process on the same files is refused here; the check is repeated under the locks, since the
+    # holder before us may have finished its file between the first check and our lock.
+    with staged_files.output_locks(checked):
+        check_output_paths(paths, force)
+        engine = Engine.load(bundle_dir)
+        waypoints = ConstraintList.empty() if waypoints is None else waypoints
+        result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)], cleanup=cleanup)[0]
+        save_clip(out, result, seed=seed, fps=engine.fps, replace=force)
+        print(f"{out}: {frames} frames, valid {result.valid_len}, {len(result.tokens)} body tokens "
+              f"({result.follow_up_rounds} follow-up rounds)")
+        print_notes(out, result)
+        if mp4 or gif:
+            from t2mjax import render
 
-        render.render_clip_file(out, mp4=mp4, gif=gif)
-    if bvh:
-        deviation = write_bvh_for(bvh, result.features, result.joints, fps=engine.fps, units=bvh_units)
-        print(f"{bvh}: rotation-driven pose, {deviation:.3g} m from the generated joint positions")
+            render.render_clip_file(out, mp4=mp4, gif=gif, replace=force)
+        if bvh:
+            deviation = write_bvh_for(bvh, result.features, result.joints, fps=engine.fps, units=bvh_units,
+                                      replace=force)
+            print(f"{bvh}: rotation-driven pose, {deviation:.3g} m from the generated joint positions")
     return result
 
 
@@ -180,6 +210,19 @@ def _recorded_job(npz_path):
         return None
 
 
+def _mp4_is_whole(outputs):
+    """A rerun trusts an existing mp4 only when it decodes to its clip's frame count."""
+    from t2mjax import render
+
+    try:
+        with np.load(outputs["npz"]) as data:
+            frames = len(data["joints"])
+        render.check_written(outputs["mp4"], frames)
+    except (OSError, ValueError, KeyError):
+        return False
+    return True
+
+
 def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup=True):
     """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in out_dir."""
     generate, render, complete, failed = [], [], [], []
@@ -192,31 +235,33 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup
             failed.append((job["name"], f"{outputs['npz']} exists but was not made by this job with this bundle "
                                         f"(or with another cleanup option: the cleanup is on by default, --no-cleanup turns it "
                                         f"off; pass --force to replace it)"))
-        elif all(path.exists() for path in outputs.values()):
+        elif all(path.exists() for path in outputs.values()) and ("mp4" not in outputs or _mp4_is_whole(outputs)):
             complete.append(job)
         else:
             render.append(job)
     return generate, render, complete, failed
 
 
-def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup):
+def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup, force=False):
     from t2mjax import render
 
     outputs = _job_outputs(out_dir, job, mp4, bvh)
-    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup))
-    _render_job(job, outputs, fps, result.features, result.joints, render)
+    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup),
+              replace=force)
+    _render_job(job, outputs, fps, result.features, result.joints, render, force)
 
 
-def _render_job(job, outputs, fps, features=None, joints=None, render=None):
+def _render_job(job, outputs, fps, features=None, joints=None, render=None, force=False):
     if render is None:
         from t2mjax import render
-    if "mp4" in outputs and not outputs["mp4"].exists():
-        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]))
-    if "bvh" in outputs and not outputs["bvh"].exists():
+    if "mp4" in outputs and (force or not outputs["mp4"].exists() or not _mp4_is_whole(outputs)):
+        # A broken mp4 under the final name (left by an older version) is replaced: it holds nothing to keep.
+        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]), replace=force or outputs["mp4"].exists())
+    if "bvh" in outputs and (force or not outputs["bvh"].exists()):
         if features is None:
             with np.load(outputs["npz"]) as data:
                 features, joints = data["features"], data["joints"]
-        write_bvh_for(outputs["bvh"], features, joints, fps=fps)
+        write_bvh_for(outputs["bvh"], features, joints, fps=fps, replace=force)
 
 
 def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
@@ -228,22 +273,33 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
     grouped by (frame bucket, waypoint bucket) and run batch_size at a time, each chunk padded to batch_size rows
     and each job drawing with its own PRNGKey(seed): a job's clip is the same whatever jobs share its chunk.
     """
-    from tqdm import tqdm
+    from t2mjax import requests
 
-    from t2mjax.engine import Engine
-
-    batch_size = DEFAULT_BATCH_SIZE if batch_size is None else batch_size
+    batch_size = requests.check_batch_size(DEFAULT_BATCH_SIZE if batch_size is None else batch_size, "--batch-size")
     report = BatchReport(failed=list(problems))
     out_dir = pathlib.Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"--out {out_dir}: is a file; give a directory")
     bundle = bundle_fingerprint(bundle_dir)
-    to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
-    report.skipped += [job["name"] for job in complete]
-    report.failed += failed
-    if not to_generate and not to_render:
-        return report
     out_dir.mkdir(parents=True, exist_ok=True)
+    # One batch per folder at a time: a second one is refused while this one runs, and the plan is made under
+    # the lock, so it sees every file the batch before it finished.
+    with staged_files.output_locks({"--out": out_dir / BATCH_LOCK_NAME}):
+        to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
+        report.skipped += [job["name"] for job in complete]
+        report.failed += failed
+        if to_generate or to_render:
+            _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
+                       report, progress)
+    return report
+
+
+def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
+               progress):
+    from tqdm import tqdm
+
+    from t2mjax.engine import Engine
+
     engine = Engine.load(bundle_dir)
     runnable = []
     for job in to_generate:
@@ -260,20 +316,23 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
         groups.setdefault(bucket, []).append(job)
     try:
         for job in to_render:
-            _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
+            try:
+                _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
+            except (ValueError, OSError) as error:
+                report.failed.append((job["name"], str(error)))
+                continue
             report.done.append(job["name"])
         with tqdm(total=len(runnable), unit="clip", desc="t2mjax batch", disable=not progress) as bar:
             for members in groups.values():
                 for start in range(0, len(members), batch_size):
                     chunk = members[start:start + batch_size]
-                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup)
+                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
                     bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
-    return report
 
 
-def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup):
+def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force=False):
     """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
     def generate(jobs):
         return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
@@ -287,11 +346,11 @@ def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cle
             report.failed.append((chunk[0]["name"], str(error)))
             return
         for job in chunk:
-            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup)
+            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
         return
     for job, result in pairs:
         try:
-            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup)
+            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force)
         except (ValueError, OSError) as error:
             report.failed.append((job["name"], str(error)))
             continue

@@ -12,12 +12,11 @@ Views are true projections of the right-handed, Y-up world: "top" looks down -Y 
 +Y up.
 """
 
-import os
 import pathlib
 
 import numpy as np
 
-from t2mjax import skeleton
+from t2mjax import skeleton, staged_files
 from t2mjax.constraints import ConstraintList
 
 VIEWS = ("top", "side")
@@ -146,18 +145,43 @@ def iter_frames(joints, path=None, waypoints=None, controller_path=None, view="t
 
 
 def _open_writer(out, fps):
+    if out.suffix == ".mp4":
+        from t2mjax.video import Mp4Writer
+
+        return Mp4Writer(out, fps)
     import imageio.v2 as imageio
 
-    if out.suffix == ".mp4":
-        return imageio.get_writer(out, fps=fps, codec="libx264", macro_block_size=16)
     return imageio.get_writer(out, mode="I", duration=1000.0 / fps, loop=0)
 
 
+def check_written(path, frames):
+    """Read a rendered file back: an mp4 must decode to `frames` frames; a gif must decode to its last frame
+    (the gif writer may merge equal frames, so its count can be lower). OSError when it does not."""
+    path = pathlib.Path(path)
+    if path.suffix == ".mp4":
+        from t2mjax.video import count_frames
+
+        found = count_frames(path)
+        if found != frames:
+            raise OSError(f"{path} holds {found} of its {frames} frames")
+        return
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            for index in range(getattr(image, "n_frames", 1)):
+                image.seek(index)
+                image.load()
+    except (OSError, ValueError, EOFError) as error:
+        raise OSError(f"{path} does not decode ({error})") from None
+
+
 def render_clip(joints, path=None, waypoints=None, controller_path=None, out="clip.mp4", view="top", fps=30,
-                size=480, title=None):
+                size=480, title=None, replace=True):
     """Write the animation of joints [T, J, 3] to `out` (a .mp4 or .gif path, or several); returns the paths.
 
-    One frame per motion frame, played at `fps`. See `iter_frames` for the overlays.
+    One frame per motion frame, played at `fps`. See `iter_frames` for the overlays. Each file is read back
+    (`check_written`) before it gets its name; replace=False refuses to replace a file that exists by then.
     """
     outs = [pathlib.Path(out)] if isinstance(out, (str, pathlib.Path)) else [pathlib.Path(o) for o in out]
     if not outs:
@@ -169,10 +193,10 @@ def render_clip(joints, path=None, waypoints=None, controller_path=None, out="cl
         raise ValueError(f"fps: must be a positive number, got {fps!r}")
     frames = iter_frames(joints, path, waypoints, controller_path, view, size, title)
     first = next(frames)  # validates the inputs before any file is created
-    # Written under a staging name and renamed at the end: an interrupted or failed render leaves no file that
-    # looks finished (a rerun of `t2mjax batch` trusts the files it finds).
-    staging = [target.with_name(f".{target.stem}.partial{target.suffix}") for target in outs]
-    writers = []
+    # Written under a staging name and renamed once read back whole: an interrupted or failed render leaves no
+    # file that looks finished (a rerun of `t2mjax batch` trusts the files it finds).
+    staging = [staged_files.staging_path(target) for target in outs]
+    writers, count = [], np.asarray(joints).shape[0]
     try:
         try:
             for target in staging:
@@ -184,8 +208,12 @@ def render_clip(joints, path=None, waypoints=None, controller_path=None, out="cl
         finally:
             for writer in writers:
                 writer.close()
+        for target in staging:
+            check_written(target, count)
         for target, final in zip(staging, outs):
-            os.replace(target, final)
+            staged_files.commit(target, final, replace=replace)
+    except FileExistsError:
+        raise
     except (OSError, RuntimeError) as error:  # ffmpeg's and the file system's failures, with the path named
         raise ValueError(f"render: could not write {', '.join(map(str, outs))} ({type(error).__name__}: "
                          f"{str(error).strip().splitlines()[0] if str(error).strip() else ''})") from None
@@ -205,7 +233,19 @@ CLIP_JOINT_KEYS = ("joints", "posed_joints")  # [T, J, 3]; "posed_joints" as in 
 CLIP_FEATURE_KEY = "features"  # [T, 369], used when no joints are stored
 
 
-def render_clip_file(clip, mp4=None, gif=None, view="top", fps=None, size=480):
+def read_clip_arrays(clip):
+    """{key: array} of a clip .npz, or a ValueError naming the file. Pickled entries are refused without
+    pointing at numpy's allow_pickle (that loads code from whoever wrote the file)."""
+    try:
+        with np.load(clip) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError, EOFError, KeyError, AttributeError) as error:
+        reason = ("not an .npz archive: numpy would have to unpickle it, which t2mjax never does (that can run "
+                  "code)") if "pickle" in str(error) else str(error).strip().splitlines()[0] if str(error).strip() else ""
+        raise ValueError(f"clip: {clip} is not a readable .npz of arrays ({reason or type(error).__name__})") from None
+
+
+def render_clip_file(clip, mp4=None, gif=None, view="top", fps=None, size=480, replace=True):
     """Render a clip .npz (the CLI's `t2mjax render`); returns the written paths.
 
     Reads "joints" (or "posed_joints", or else "features" [T, 369] decoded with motion.features_to_joints),
@@ -213,8 +253,7 @@ def render_clip_file(clip, mp4=None, gif=None, view="top", fps=None, size=480):
     "fps". With neither mp4 nor gif given, writes the clip's name with .mp4.
     """
     clip = pathlib.Path(clip)
-    with np.load(clip) as data:
-        stored = {key: data[key] for key in data.files}
+    stored = read_clip_arrays(clip)
     joint_key = next((key for key in CLIP_JOINT_KEYS if key in stored), None)
     if joint_key is not None:
         joints = stored[joint_key]
@@ -234,4 +273,4 @@ def render_clip_file(clip, mp4=None, gif=None, view="top", fps=None, size=480):
     outs = [o for o in (mp4, gif) if o is not None] or [clip.with_suffix(".mp4")]
     return render_clip(joints, path=stored.get("path"), waypoints=waypoints,
                        controller_path=stored.get("controller_path"), out=outs, view=view, fps=fps, size=size,
-                       title=clip.stem)
+                       title=clip.stem, replace=replace)

@@ -71,7 +71,7 @@ def test_a_failed_render_leaves_no_file_behind(tiny_bundle, tmp_path, monkeypatc
 def test_waypoints_beyond_the_trained_speed_are_warned_and_recorded(tiny_bundle, tmp_path, capsys):
     out = tmp_path / "far.npz"
     code, stdout, _ = run(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64",
-                           "--waypoints", "0,0,0;10,100,0;63,1e9,0", "--out", str(out)], capsys)
+                           "--waypoints", "0,0,0;10,100,0;63,1e4,0", "--out", str(out)], capsys)
     assert code == 0
     warnings = [line for line in stdout.splitlines() if "warning:" in line]
     assert len(warnings) == 2 and "frame 10 is 100 m" in warnings[0] and "beyond the 3.5 m/s" in warnings[0]
@@ -92,9 +92,28 @@ def test_a_waypoint_at_negative_x_in_the_space_form(tiny_bundle, tmp_path, capsy
     np.testing.assert_allclose(np.load(tmp_path / "b.npz")["waypoints"], [[0, -5, 0], [63, -4.5, 1]])
 
 
-def test_help_states_the_limits(capsys):
+def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle):
+    from t2mjax import default_model
+
+    monkeypatch.delenv(cli.BUNDLE_ENV, raising=False)
+    frames, waypoints = default_model.limits(default_model.default_dir())
     _, out, _ = run(["generate", "--help"], capsys)
-    assert "max_frames (600)" in out and "300" in out
+    flat = " ".join(out.split())  # argparse wraps the help
+    assert f"max_frames ({frames} for t2mjax-small)" in flat and f"max_waypoints ({waypoints} for t2mjax-small)" in flat
+    monkeypatch.setenv(cli.BUNDLE_ENV, tiny_bundle["bundle"])
+    frames, _ = default_model.limits(tiny_bundle["bundle"])
+    _, out, _ = run(["generate", "--help"], capsys)
+    assert f"max_frames ({frames} for ${cli.BUNDLE_ENV} {tiny_bundle['bundle']})" in " ".join(out.split())
+
+
+def test_frames_beyond_the_bundles_limit_are_refused_before_loading(tiny_bundle, tmp_path, capsys, no_engine):
+    from t2mjax import default_model
+
+    frames, _ = default_model.limits(tiny_bundle["bundle"])
+    argv = generate_args(tiny_bundle["bundle"], tmp_path / "c.npz")
+    argv[argv.index("--frames") + 1] = str(frames + 1)
+    code, _, err = run(argv, capsys)
+    assert code == 1 and f"--frames {frames + 1}: more than this bundle's max_frames = {frames}" in err, err
 
 
 def test_the_demo_warns_when_it_serves_beyond_this_machine(monkeypatch, capsys):
