@@ -48,6 +48,10 @@ class Budget:
             self.minutes is not None and elapsed_s >= 60.0 * self.minutes)
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during training, raised after the checkpoint of the current step was written."""
+
+
 def _jsonable(value):
     return json.loads(json.dumps(value))
 
@@ -194,7 +198,8 @@ def run(run_dir, *, state, step_fn, iterator, inputs, key, budget, mesh=None, ev
         checkpoint()
         checkpoints.wait()
         bar.close()
-        raise
+        raise Interrupted(f"interrupted at step {step}; its checkpoint is in {run_dir.file(CHECKPOINT_DIR)}; run "
+                          f"the same command again to resume from it") from None
     if metrics is not None and logged != step:
         train_metrics = log_train(metrics)
     bar.close()

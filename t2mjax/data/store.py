@@ -36,7 +36,12 @@ def read_index(directory):
     path = pathlib.Path(directory) / INDEX_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{directory}: no {INDEX_FILE} (not a dataset built by `t2mjax data build`)")
-    index = json.loads(path.read_text(encoding="utf-8"))
+    try:
+        index = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{path}: not valid JSON ({error}); rebuild the dataset with `t2mjax data build`") from None
+    if not isinstance(index, dict) or not isinstance(index.get("clips"), list):
+        raise ValueError(f"{path}: expected an object with a 'clips' list (docs/DATA.md)")
     if index.get("format") != FORMAT or index.get("version") != VERSION:
         raise ValueError(f"{path}: format {index.get('format')!r} version {index.get('version')!r}; this reader "
                          f"reads {FORMAT!r} version {VERSION}")
@@ -71,7 +76,17 @@ class MotionDataset:
         """[T, C] float32, memory-mapped (read-only)."""
         array = self._arrays.get(position)
         if array is None:
-            array = np.load(self.directory / self.clips[position]["array"], mmap_mode="r")
+            clip = self.clips[position]
+            path = self.directory / clip["array"]
+            where = f"{self.directory}: clip {clip['id']!r}: {path}"
+            try:
+                array = np.load(path, mmap_mode="r")
+            except (OSError, ValueError, EOFError) as error:  # truncated, not an .npy, or pickled
+                reason = "not an .npy array" if "pickle" in str(error) else str(error).strip() or type(error).__name__
+                raise ValueError(f"{where}: cannot be read ({reason}); rebuild the dataset") from None
+            if array.ndim != 2 or array.shape != (clip["frames"], self.feature_width or array.shape[1]):
+                raise ValueError(f"{where}: shape {array.shape}, the index says ({clip['frames']}, "
+                                 f"{self.feature_width}); rebuild the dataset")
             self._arrays[position] = array
         return array
 

@@ -130,6 +130,10 @@ def build_cases(dataset, modes=modes_io.MODES, seeds=4, max_frames=DEFAULT_MAX_F
         if clip.get("mirror_of") is not None or (chosen_ids is not None and clip["id"] not in chosen_ids):
             continue
         features = np.asarray(dataset.features(position))
+        bad = np.flatnonzero(~np.isfinite(features).all(axis=1))
+        if len(bad):  # targets drawn from these frames would be NaN: name the clip, not constraints[k]
+            raise ValueError(f"dataset {dataset.directory}: clip {clip['id']!r} ({clip['array']}): frame {bad[0]} "
+                             f"holds NaN or inf ({len(bad)} such frames); rebuild the dataset")
         frames = min(len(features), int(max_frames))
         for mode in modes:
             for seed in seeds:

@@ -24,7 +24,8 @@ def add_export_command(subparsers):
                                                "docs/EXPORT.md lists the files.")
     export.add_argument("bundle", type=argtypes.existing_dir, metavar="BUNDLE", help="bundle directory")
     export.add_argument("--format", required=True, choices=FORMATS, help="stablehlo or onnx")
-    export.add_argument("--out", required=True, help="directory to write (created)")
+    export.add_argument("--out", required=True, help="directory to write (created whole; see --force)")
+    export.add_argument("--force", action="store_true", help="replace an existing --out directory (all of it)")
     export.add_argument("--frame-buckets", type=argtypes.positive_int, nargs="+", default=None,
                         help="frame buckets to export (default: all of the bundle's)")
     export.add_argument("--waypoint-buckets", type=argtypes.positive_int, nargs="+", default=None,
@@ -44,22 +45,27 @@ def run_export(args):
     from t2mjax.engine import Engine
     from t2mjax.export import request
 
+    from t2mjax import staged_files
+
     if args.path is not None and args.caption is None:
         args.command_parser.error("--path: give --caption too (the request file needs both)")
+    # Into a fresh folder that replaces --out at the end: an old export's files never mix with the new ones.
+    staged_files.check_new_directory(args.out, args.force)
     engine = Engine.load(args.bundle)
-    if args.format == "stablehlo":
-        from t2mjax.export.stablehlo import export_stablehlo
+    with staged_files.staged_directory(args.out, replace=args.force) as out:
+        if args.format == "stablehlo":
+            from t2mjax.export.stablehlo import export_stablehlo
 
-        export_stablehlo(engine, args.out, args.frame_buckets, args.waypoint_buckets)
-    else:
-        from t2mjax.export.onnx_graphs import export_onnx
+            export_stablehlo(engine, out, args.frame_buckets, args.waypoint_buckets)
+        else:
+            from t2mjax.export.onnx_graphs import export_onnx
 
-        export_onnx(engine, args.out, args.frame_buckets, args.waypoint_buckets)
-    if args.caption is not None:
-        buckets = args.waypoint_buckets
-        arrays, frames = request.request_arrays(engine, args.caption, [] if args.path is None else args.path, args.T,
-                                                jax.random.PRNGKey(args.seed), buckets[0] if buckets else None)
-        request.save_request(pathlib.Path(args.out) / "request.npz", arrays, frames)
-        print(f"t2mjax export: request.npz ({args.T} frames, {frames}-frame bucket)")
+            export_onnx(engine, out, args.frame_buckets, args.waypoint_buckets)
+        if args.caption is not None:
+            buckets = args.waypoint_buckets
+            arrays, frames = request.request_arrays(engine, args.caption, [] if args.path is None else args.path,
+                                                    args.T, jax.random.PRNGKey(args.seed), buckets[0] if buckets else None)
+            request.save_request(pathlib.Path(out) / "request.npz", arrays, frames)
+            print(f"t2mjax export: request.npz ({args.T} frames, {frames}-frame bucket)")
     print(f"t2mjax export: {args.format} files in {args.out}")
     return 0
