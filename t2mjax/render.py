@@ -240,8 +240,9 @@ def read_clip_arrays(clip):
         with np.load(clip) as data:
             return {key: data[key] for key in data.files}
     except (OSError, ValueError, EOFError, KeyError, AttributeError) as error:
+        lines = str(error).strip().splitlines()
         reason = ("not an .npz archive: numpy would have to unpickle it, which t2mjax never does (that can run "
-                  "code)") if "pickle" in str(error) else str(error).strip().splitlines()[0] if str(error).strip() else ""
+                  "code)") if "pickle" in str(error) else lines[0] if lines else ""
         raise ValueError(f"clip: {clip} is not a readable .npz of arrays ({reason or type(error).__name__})") from None
 
 

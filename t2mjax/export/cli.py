@@ -63,8 +63,9 @@ def run_export(args):
             export_onnx(engine, out, args.frame_buckets, args.waypoint_buckets)
         if args.caption is not None:
             buckets = args.waypoint_buckets
-            arrays, frames = request.request_arrays(engine, args.caption, [] if args.path is None else args.path,
-                                                    args.T, jax.random.PRNGKey(args.seed), buckets[0] if buckets else None)
+            path = [] if args.path is None else args.path
+            arrays, frames = request.request_arrays(engine, args.caption, path, args.T, jax.random.PRNGKey(args.seed),
+                                                    buckets[0] if buckets else None)
             request.save_request(pathlib.Path(out) / "request.npz", arrays, frames)
             print(f"t2mjax export: request.npz ({args.T} frames, {frames}-frame bucket)")
     print(f"t2mjax export: {args.format} files in {args.out}")
