@@ -8,6 +8,7 @@ WAYPOINT_BUCKETS = (16, 64, 256)
 CONTEXT_BUCKETS = (16, 32)  # CLIP token lengths below the full context
 SENTENCE_BUCKETS = (8, 16, 24, 32, 48, 64, 96, 128, 192)  # MiniLM lengths below max_seq_length
 TOKEN_MULTIPLE = 16  # VQ decode: token counts round up to a multiple of this
+MAX_BATCH = 1024  # the largest batch one call pads to: beyond it a request allocates gigabytes before failing
 
 
 def _first_fitting(value, buckets, limit):
