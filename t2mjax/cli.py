@@ -371,6 +371,9 @@ def build_parser():
     from t2mjax.export.cli import add_export_command  # argparse only, like add_data_commands
 
     add_export_command(commands)
+    from t2mjax.refine_cli import add_refine_command  # argparse only, like add_data_commands
+
+    add_refine_command(commands)
     return parser
 
 

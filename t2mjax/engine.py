@@ -18,6 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from t2mjax import buckets, caption_features, cleanup, continuation, motion, pipeline, requests, vq
+from t2mjax import cleanup as cleanup_io
+from t2mjax import objectives as objectives_io
+from t2mjax import refine as refine_io
+from t2mjax import refine_clips
 from t2mjax import bundle as bundle_io
 from t2mjax import streaming
 from t2mjax.captions import CaptionEncoder, features_of
@@ -233,6 +237,28 @@ class Engine:
                     path=host.P[index, :length], head=host.head[index, :length], delta=host.delta[index, :length],
                     waypoints=waypoints, tokens=host.ids[index, :host.lengths[index]],
                     follow_up_rounds=int(rounds), tau=host.tau[index, :length].astype(np.float32), notes=notes)
+
+    def refine(self, clips, objectives=None, steps=refine_io.DEFAULT_STEPS, cleanup=True, weights=None, options=None):
+        """Refine generated clips through the differentiable recompose (docs/REFINE.md): the body tokens stay,
+        `steps` Adam steps move the path, the timing and the yaw offset to lower the weighted objectives
+        (t2mjax.objectives; default objectives.DEFAULT, `weights` {name: weight} overrides). One jitted call for
+        the batch; each clip's report (every objective before and after) goes into its notes. The body is
+        re-placed from its tokens, so a cleaned clip's cleanup is redone on the refined one (cleanup=False: not).
+        Returns a list of Clip."""
+        chosen = objectives_io.by_name(objectives_io.DEFAULT if objectives is None else objectives)
+        chosen = objectives_io.with_weights(chosen, weights or {})
+        options = options or refine_io.RefineOptions(face_sign=float(self.layout["face_sign"]), fps=self.fps)
+        clips = list(clips)
+        placement = refine_clips.placements(self, clips)
+        shapes = tuple((tuple(x.shape), str(x.dtype)) for x in jax.tree_util.tree_leaves(placement))
+        self._signatures.add(("refine", tuple(o.function for o in chosen), options, shapes))
+        result = refine_io.refine(placement, chosen, steps, options)
+        features, joints, valid = result.refined.features, result.refined.joints, placement.valid_len
+        cleaned = [()] * len(clips)
+        if cleanup:
+            features, joints, report = _cleaned(features, valid, self.fps)
+            cleaned = cleanup_io.report_messages(jax.tree_util.tree_map(lambda x: np.asarray(x)[:len(clips)], report))
+        return refine_clips.refined_clips(clips, result, chosen, steps, features, joints, cleaned)
 
     def continue_clip(self, clip, frame, caption, constraints, T, key, cleanup=True):
         """Cap-and-reinfer (online adaptation): keep `clip`'s frames [0, frame), generate [frame, T) anew.

@@ -115,6 +115,31 @@ def path_error(path_xz, reference_xz, waypoints, mask):
     return masked_mean(safe_norm(path_xz - reference_xz), span, axis=-1)
 
 
+def path_deviation(path_xz, reference_xz, valid_len=None):
+    """Mean distance (m) [...] between two ground paths [..., T, 2] over all frames (the first valid_len with
+    valid_len): how far a refined path strays from the one it started from."""
+    distance = safe_norm(path_xz - reference_xz)
+    return masked_mean(distance, _frames(distance.shape[-1], valid_len, steps=False), axis=-1)
+
+
+def timing_deviation(tau, reference_tau, valid_len=None):
+    """Mean |tau - reference_tau| (body frames) [...] over all frames (the first valid_len with valid_len);
+    tau [..., T] the body frame shown at each frame: how far a refined timing strays from the original."""
+    change = jnp.abs(tau - reference_tau)
+    return masked_mean(change, _frames(change.shape[-1], valid_len, steps=False), axis=-1)
+
+
+def root_jerk(joints, fps=30.0, valid_len=None):
+    """Mean pelvis jerk magnitude (m/s^3) [...]: |third difference| x fps^3 over the T-3 windows of four
+    frames (those inside the first valid_len frames with valid_len); 0 for fewer than 4 frames."""
+    pelvis = joints[..., skeleton.PELVIS, :]
+    if pelvis.shape[-2] < 4:
+        return jnp.zeros(pelvis.shape[:-2], pelvis.dtype)
+    jerk = safe_norm(jnp.diff(pelvis, n=3, axis=-2)) * fps**3
+    windows = _frames(pelvis.shape[-2], valid_len, steps=False)[..., 3:]  # window t..t+3 valid iff t+3 valid
+    return masked_mean(jerk, windows, axis=-1)
+
+
 # ---------------------------------------------------------------- feet
 
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from t2mjax import buckets, motion
 from t2mjax.constraints import ConstraintList
+from t2mjax.results import Clip
 
 DEFAULT_BATCH_SIZE = 16
 CLIP_SUFFIX = ".npz"
@@ -25,13 +26,15 @@ CLIP_SUFFIX = ".npz"
 
 def save_clip(path, clip_result, seed=None, fps=30.0, job=None):
     """clip.npz: features [T, 369], joints [T, 30, 3], valid_len, controller_path [T, 2] (P), head, delta,
-    waypoints [K, 3], caption, tokens, fps, follow_up_rounds, notes (and seed, job when given). The keys are the
+    waypoints [K, 3], caption, tokens, fps, follow_up_rounds, notes, tau (and seed, job when given). The keys are the
     ones t2mjax.render.render_clip_file reads."""
     arrays = dict(features=clip_result.features, joints=clip_result.joints, valid_len=np.int32(clip_result.valid_len),
                   controller_path=clip_result.path, head=clip_result.head, delta=clip_result.delta,
                   waypoints=clip_result.waypoints, caption=np.str_(clip_result.caption), tokens=clip_result.tokens,
                   fps=np.float32(fps), follow_up_rounds=np.int32(clip_result.follow_up_rounds),
                   notes=np.array(list(clip_result.notes), dtype=np.str_))
+    if clip_result.tau is not None:  # the recompose's timing: what `t2mjax refine` reruns it from
+        arrays["tau"] = np.asarray(clip_result.tau, np.float32)
     if seed is not None:
         arrays["seed"] = np.int64(seed)
     if job is not None:
@@ -45,6 +48,25 @@ def save_clip(path, clip_result, seed=None, fps=30.0, job=None):
     finally:
         staging.unlink(missing_ok=True)
     return path
+
+
+CLIP_KEYS = ("features", "joints", "valid_len", "controller_path", "head", "delta", "waypoints", "caption", "tokens",
+             "follow_up_rounds", "notes")
+
+
+def load_clip(path):
+    """A clip.npz written by save_clip -> (Clip, fps). A file written before tau was stored loads with tau None
+    (everything but `t2mjax refine` reads it)."""
+    with np.load(path, allow_pickle=False) as data:
+        missing = [key for key in CLIP_KEYS if key not in data]
+        if missing:
+            raise ValueError(f"{path}: not a t2mjax clip.npz: keys {missing} are missing")
+        clip = Clip(caption=str(data["caption"]), features=data["features"], joints=data["joints"],
+                    valid_len=int(data["valid_len"]), path=data["controller_path"], head=data["head"],
+                    delta=data["delta"], waypoints=data["waypoints"].reshape(-1, 3), tokens=data["tokens"],
+                    follow_up_rounds=int(data["follow_up_rounds"]), tau=data["tau"] if "tau" in data else None,
+                    notes=tuple(str(note) for note in data["notes"]))
+        return clip, float(data["fps"]) if "fps" in data else 30.0
 
 
 def write_bvh_for(path, features, joints, fps=30.0, units="m"):
@@ -127,6 +149,25 @@ def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=Non
     if bvh:
         deviation = write_bvh_for(bvh, result.features, result.joints, fps=engine.fps, units=bvh_units)
         print(f"{bvh}: rotation-driven pose, {deviation:.3g} m from the generated joint positions")
+    return result
+
+
+def refine_to_file(bundle_dir, clip_path, out, steps, weights=None, cleanup=True, force=False):
+    """`t2mjax refine`: clip.npz -> out (.npz), refined through the recompose on `bundle_dir`'s body decoder
+    (Engine.refine); the report goes into the notes and is printed. Returns the refined Clip."""
+    from t2mjax.engine import Engine
+
+    check_output_paths({"--out": out}, force)
+    clip, fps = load_clip(clip_path)
+    engine = Engine.load(bundle_dir)
+    if fps != engine.fps:
+        raise ValueError(f"{clip_path}: fps {fps:g} is not the bundle's {engine.fps:g}")
+    with np.load(clip_path, allow_pickle=False) as data:
+        seed = int(data["seed"]) if "seed" in data else None
+    result = engine.refine([clip], steps=steps, weights=weights, cleanup=cleanup)[0]
+    save_clip(out, result, seed=seed, fps=engine.fps)
+    print(f"{out}: refined {clip_path} ({steps} steps)")
+    print_notes(out, dataclasses.replace(result, notes=result.notes[len(clip.notes):]))
     return result
 
 
