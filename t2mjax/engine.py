@@ -244,10 +244,12 @@ class Engine:
         (t2mjax.objectives; default objectives.DEFAULT, `weights` {name: weight} overrides). One jitted call for
         the batch; each clip's report (every objective before and after) goes into its notes. The body is
         re-placed from its tokens, so a cleaned clip's cleanup is redone on the refined one (cleanup=False: not).
-        Returns a list of Clip."""
+        options: a refine.RefineOptions (learning rate, smoothing, which inputs move). Returns a list of Clip."""
         chosen = objectives_io.by_name(objectives_io.DEFAULT if objectives is None else objectives)
         chosen = objectives_io.with_weights(chosen, weights or {})
-        options = options or refine_io.RefineOptions(face_sign=float(self.layout["face_sign"]), fps=self.fps)
+        # fps and the face sign are the bundle's, whatever the options say.
+        options = dataclasses.replace(options or refine_io.RefineOptions(), face_sign=float(self.layout["face_sign"]),
+                                      fps=self.fps)
         clips = list(clips)
         placement = refine_clips.placements(self, clips)
         shapes = tuple((tuple(x.shape), str(x.dtype)) for x in jax.tree_util.tree_leaves(placement))

@@ -3,9 +3,10 @@
 Axis letters: B clips, T frames, F body frames, K waypoints, O objectives.
 
 The recompose (t2mjax.warp.place) is differentiable in the path P, the timing tau (the body frame shown at each
-frame) and the facing target. `refine` optimises, with optax's Adam, for a number of steps, three smooth offsets
-of one batch of clips: a ground offset of the path (m), a log-rate of the body's time (so the timing stays
-monotone and holds where it held) and a yaw offset added to delta (rad). Each is a free per-frame parameter
+frame) and the facing target. `refine` optimises, with optax's Adam, for a number of steps, smooth offsets of
+one batch of clips: a ground offset of the path (m), a log-rate of the body's time (so the timing stays
+monotone and holds where it held), a yaw offset added to delta (rad) and, when asked for, a height offset of
+the whole body (m; the pelvis and every joint, as the cleanup lowers it). Each is a free per-frame parameter
 seen through a Gaussian of `smooth_frames`, so every offset is smooth. The loss is the weighted sum of the
 objectives (t2mjax.objectives), summed over clips: Adam's updates are per element, so a clip's result does not
 depend on its batch mates. Each clip keeps the offsets of the step with its lowest loss, so its loss after is
@@ -17,13 +18,15 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 
 from t2mjax import angles, motion, warp
 from t2mjax.objectives import Refined
 
-PARAMETERS = ("path", "timing", "yaw")
+PARAMETERS = ("path", "timing", "yaw", "height")
+DEFAULT_FREE = ("path", "timing", "yaw")  # the pelvis height is opt-in: the body's own height is usually right
 DEFAULT_STEPS = 100
 MAX_STEPS = 10_000
 
@@ -34,7 +37,7 @@ class RefineOptions:
 
     learning_rate: float = 0.01  # Adam's step on the raw offsets: ~1 cm, 1 % of body speed, 0.6 deg per step
     smooth_frames: float = 1.5  # Gaussian sigma (frames) every offset is seen through: a stance is ~10 frames
-    free: tuple = PARAMETERS  # which of the recompose's inputs move
+    free: tuple = DEFAULT_FREE  # which of the recompose's inputs move
     face_sign: float = angles.FACE_SIGN
     fps: float = 30.0
 
@@ -78,9 +81,10 @@ def smoothing_matrix(frames, sigma, dtype=jnp.float32):
     return weights / jnp.sum(weights, axis=1, keepdims=True)
 
 
-def zero_offsets(placement, free=PARAMETERS):
+def zero_offsets(placement, free=DEFAULT_FREE):
     """The raw offsets of no change: {name: zeros} for the free parameters."""
-    shapes = {"path": placement.P.shape, "timing": placement.tau.shape, "yaw": placement.delta.shape}
+    shapes = {"path": placement.P.shape, "timing": placement.tau.shape, "yaw": placement.delta.shape,
+              "height": placement.tau.shape}
     return {name: jnp.zeros(shapes[name], placement.P.dtype) for name in free}
 
 
@@ -106,10 +110,41 @@ def place(placement, offsets, options):
         delta = delta + jnp.einsum("tu,bu->bt", smooth, offsets["yaw"])
     target = angles.theta_target(placement.head, delta, options.face_sign)
     features = warp.place(placement.body, tau, P, target, placement.valid_len, options.fps)
+    if "height" in offsets:
+        features = _lifted(features, jnp.einsum("tu,bu->bt", smooth, offsets["height"]), placement.valid_len,
+                           options.fps)
     return Refined(features=features, joints=motion.features_to_joints(features), P=P, tau=tau, delta=delta,
                    reference_P=placement.P, reference_tau=placement.tau, reference_delta=placement.delta,
                    valid_len=placement.valid_len, waypoints=placement.waypoints, mask=placement.mask,
                    fps=options.fps)
+
+
+def _y_dims():
+    """[369] bool masks of the y coordinates: (root y and every local position's y, every velocity's y)."""
+    dims = np.arange(motion.NUM_FEATURES)
+    local_y = (dims >= motion.LOCAL_POSITIONS.start) & (dims < motion.LOCAL_POSITIONS.stop) & \
+        ((dims - motion.LOCAL_POSITIONS.start) % 3 == 1)
+    velocity_y = (dims >= motion.VELOCITIES.start) & (dims < motion.VELOCITIES.stop) & \
+        ((dims - motion.VELOCITIES.start) % 3 == 1)
+    return local_y | (dims == motion.ROOT.start + 1), velocity_y
+
+
+_Y_DIMS = _y_dims()
+
+
+def _lifted(features_BT_, lift_BT, valid_B, fps):
+    """The body raised by lift (m) on each frame: root y and every joint's y, velocities by the same rule as
+    warp.place (forward differences inside the valid part, the last valid step copied after it)."""
+    frames = lift_BT.shape[-1]
+    frame_T = jnp.arange(frames)
+    lift_BT = jnp.take_along_axis(lift_BT, jnp.minimum(frame_T[None, :], valid_B[:, None] - 1), axis=-1)  # held
+    step_BT = jnp.concatenate([jnp.diff(lift_BT, axis=-1), jnp.zeros_like(lift_BT[:, :1])], axis=-1) * fps
+    last_step_B1 = jnp.clip(valid_B - 2, 0, frames - 1)[:, None]
+    step_BT = jnp.where(frame_T[None, :] < valid_B[:, None] - 1, step_BT, jnp.take_along_axis(step_BT, last_step_B1, -1))
+    step_BT = jnp.where((valid_B >= 2)[:, None], step_BT, 0.0)
+    position_y, velocity_y = _Y_DIMS
+    return (features_BT_ + jnp.where(position_y, lift_BT[..., None], 0.0)
+            + jnp.where(velocity_y, step_BT[..., None], 0.0))
 
 
 def objective_values(placement, offsets, functions, options):
@@ -164,6 +199,9 @@ def refine(placement, objectives, steps=DEFAULT_STEPS, options=RefineOptions()):
         raise ValueError("objectives: need at least one")
     if not isinstance(steps, int) or isinstance(steps, bool) or not 0 <= steps <= MAX_STEPS:
         raise ValueError(f"steps: must be an int in [0, {MAX_STEPS}], got {steps!r}")
+    if placement.P.shape[-2] < 2:
+        raise ValueError(f"placement.P: need at least 2 frames (a shorter clip is padded to its frame bucket with "
+                         f"valid_len = 1, as the engine does), got shape {placement.P.shape}")
     weights_O = jnp.asarray([objective.weight for objective in objectives], placement.P.dtype)
     functions = tuple(objective.function for objective in objectives)
     return _refine(placement, weights_O, jnp.int32(steps), functions, options)

@@ -106,7 +106,8 @@ def run_eval(args):
         text_encoder = _text_encoder(args.bundle)
     result = runner.evaluate(cases, dataset, args.systems, controller=controller, engine=engine,
                              text_encoder=text_encoder, cleanup=args.cleanup, batch_size=args.batch_size,
-                             bucket_limit=max(args.max_frames, max(case.frames for case in cases)), progress=progress)
+                             bucket_limit=max(args.max_frames, max(case.frames for case in cases)), progress=progress,
+                             refine_steps=args.refine_steps)
     modes = list(dict.fromkeys(case.mode for case in cases))
     summary = report.summarise(result.records, result.variants, modes)
     medians = report.medians(result.records, result.variants, modes)
@@ -160,6 +161,8 @@ def add_eval_commands(subparsers):
     parser.add_argument("--cases-only", action="store_true", help="write the cases and stop")
     parser.add_argument("--cleanup", action="store_true",
                         help="also score every system after the foot-contact cleanup (t2mjax.cleanup)")
+    parser.add_argument("--refine-steps", type=argtypes.positive_int, default=0,
+                        help="also score the engine's clips after Engine.refine with this many steps (docs/REFINE.md)")
     parser.add_argument("--batch-size", type=argtypes.positive_int, default=128,
                         help="cases per jitted call (default 128)")
     parser.add_argument("--no-plots", action="store_true", help="skip the matplotlib plots")

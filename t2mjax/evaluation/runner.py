@@ -22,6 +22,7 @@ from t2mjax import cleanup as cleanup_io
 from t2mjax.evaluation import batches, cases as cases_io, scoring, systems
 
 CLEANUP_SUFFIX = "+cleanup"
+REFINE_SUFFIX = "+refine"
 DEFAULT_BATCH_SIZE = 128
 
 _outputs = jax.jit(systems.outputs, static_argnames=("name", "cfg", "fps"))
@@ -94,11 +95,15 @@ def _engine_outputs(engine, chunk, cases, arrays):
     clips = engine.generate([case.caption for case in chosen], [case.constraints for case in chosen],
                             [case.frames for case in chosen], [case_key(case) for case in chosen],
                             min_batch=chunk.rows, cleanup=False)  # scored raw; the cleanup is its own variant
+    return _padded_clips(clips, arrays)
+
+
+def _padded_clips(clips, arrays):
     features = np.zeros_like(arrays.body)
     for row, clip in enumerate(clips):
         features[row, :len(clip.features)] = clip.features
         features[row, len(clip.features):] = clip.features[-1]
-    return features, np.array([clip.valid_len for clip in clips], np.int32)
+    return features, np.array([clip.valid_len for clip in clips], np.int32), clips
 
 
 def _record(case, variant, scores, row, report=None):
@@ -144,18 +149,22 @@ def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fp
     out = _outputs("gt" if name == "engine" else name, arrays.body, arrays.frames, arrays.canonical, arrays.waypoints,
                    arrays.mask, caption_BC, variables, cfg, fps)
     if name == "engine":
-        return (*_engine_outputs(engine, chunk, cases, arrays), out.gt_heading, out.gt_path)
-    return out.features, out.valid_len, out.gt_heading, out.gt_path
+        features, valid, clips = _engine_outputs(engine, chunk, cases, arrays)
+        return features, valid, out.gt_heading, out.gt_path, clips
+    return out.features, out.valid_len, out.gt_heading, out.gt_path, None
 
 
 def evaluate(cases, dataset, system_names, controller=None, engine=None, text_encoder=None, cleanup=False,
-             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True):
+             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True, refine_steps=0):
     """Score `system_names` on `cases` of `dataset` (a MotionDataset); with cleanup, each also after
     t2mjax.cleanup.cleanup ("<system>+cleanup"). controller: a Controller (load_controller) for controller and
     naive; engine: a t2mjax.engine.Engine for engine; text_encoder: a CaptionEncoder for a controller with CLIP
     caption features (default: the engine's). bucket_limit: the largest frame bucket (default: the longest case
-    rounded up to the frame buckets)."""
+    rounded up to the frame buckets). refine_steps > 0: the engine's clips also after Engine.refine with that many
+    steps ("engine+refine", and "engine+refine+cleanup" with cleanup)."""
     names = check_systems(system_names, controller, engine)
+    if refine_steps and "engine" not in names:
+        raise ValueError(f"refine_steps: {refine_steps} refines the engine's clips; add engine to the systems")
     positions, captions = _check_inputs(cases, dataset, names, controller, engine, text_encoder)
     fps = float(dataset.fps)
     chunks = batches.plan_chunks(cases, bucket_limit or max(case.frames for case in cases), batch_size)
@@ -164,10 +173,11 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
     for name in names:
         started = time.perf_counter()
         raw, cleaned, cleanup_seconds = {}, {}, 0.0  # case index -> record
+        refined, refined_cleaned, refine_seconds = {}, {}, 0.0
         for chunk, arrays in tqdm(list(zip(chunks, chunk_inputs)), desc=f"eval {name}", unit="chunk",
                                   disable=not progress, leave=False):
-            features, valid, gt_heading, gt_path = _system_outputs(name, chunk, arrays, cases, captions, controller,
-                                                                   engine, fps)
+            features, valid, gt_heading, gt_path, clips = _system_outputs(name, chunk, arrays, cases, captions,
+                                                                          controller, engine, fps)
             scores = jax.device_get(_score(features, valid, arrays.frames, arrays.waypoints, arrays.mask, gt_heading,
                                            gt_path, fps))
             raw.update((index, _record(cases[index], name, scores, row)) for row, index in enumerate(chunk.cases))
@@ -180,11 +190,33 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
                 cleaned.update((index, _record(cases[index], name + CLEANUP_SUFFIX, scores, row, report))
                                for row, index in enumerate(chunk.cases))
                 cleanup_seconds += time.perf_counter() - cleanup_started
-        seconds[name] = time.perf_counter() - started - cleanup_seconds
+            if refine_steps and clips is not None:
+                refine_started = time.perf_counter()
+                refined_features, _, _ = _padded_clips(engine.refine(clips, steps=refine_steps, cleanup=False), arrays)
+                _score_variant(refined, cases, chunk, name + REFINE_SUFFIX, refined_features, valid, arrays, gt_heading,
+                               gt_path, fps)
+                if cleanup:
+                    pinned, report = _cleanup(refined_features, None, valid, fps=fps)
+                    _score_variant(refined_cleaned, cases, chunk, name + REFINE_SUFFIX + CLEANUP_SUFFIX, pinned, valid,
+                                   arrays, gt_heading, gt_path, fps, jax.device_get(report))
+                refine_seconds += time.perf_counter() - refine_started
+        seconds[name] = time.perf_counter() - started - cleanup_seconds - refine_seconds
         variants.append(name)
         records += [raw[index] for index in range(len(cases))]
         if cleanup:
             seconds[name + CLEANUP_SUFFIX] = seconds[name] + cleanup_seconds
             variants.append(name + CLEANUP_SUFFIX)
             records += [cleaned[index] for index in range(len(cases))]
+        for suffix, scored in ((REFINE_SUFFIX, refined), (REFINE_SUFFIX + CLEANUP_SUFFIX, refined_cleaned)):
+            if scored:
+                seconds[name + suffix] = seconds[name] + refine_seconds  # the refine's cleanup is in it too
+                variants.append(name + suffix)
+                records += [scored[index] for index in range(len(cases))]
     return Result(records, seconds, variants)
+
+
+def _score_variant(into, cases, chunk, variant, features, valid, arrays, gt_heading, gt_path, fps, report=None):
+    """Score one chunk of a variant into {case index: record}."""
+    scores = jax.device_get(_score(features, valid, arrays.frames, arrays.waypoints, arrays.mask, gt_heading, gt_path,
+                                   fps))
+    into.update((index, _record(cases[index], variant, scores, row, report)) for row, index in enumerate(chunk.cases))
