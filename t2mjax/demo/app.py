@@ -106,6 +106,7 @@ class DemoApp:
                                                    initial_value=not self._stream_initial)
             self.generate_button = gui.add_button("generate")
             self.continue_button = gui.add_button("continue from current frame")
+            self.refine_button = gui.add_button("refine (path, timing, facing)")
         with gui.add_folder("Playback"):
             self.autoplay = gui.add_checkbox("autoplay", initial_value=False)
             self.frame_slider = gui.add_slider("frame", min=0, max=1, step=1, initial_value=0, disabled=True)
@@ -120,6 +121,7 @@ class DemoApp:
         self.build_button.on_click(self._guarded(lambda event: self.build_trajectory()))
         self.generate_button.on_click(self._guarded(lambda event: self.generate()))
         self.continue_button.on_click(self._guarded(lambda event: self.continue_from_current()))
+        self.refine_button.on_click(self._guarded(lambda event: self.refine_current()))
         self.frame_slider.on_update(lambda event: self.view.show_frame(self.frame_slider.value))
         for kind, button in self.export_buttons.items():
             button.on_click(self._guarded(lambda event, kind=kind: self.export(kind, client=event.client)))
@@ -305,6 +307,19 @@ class DemoApp:
             clip = self.engine.continue_from(self.clip, frame, self.caption(), self.waypoint_rows(), self.frames(),
                                              int(self.seed_input.value), free=bool(self.no_constraints.value))
             self._show_clip(clip, f"continued from frame {frame}:", started)
+            self.frame_slider.value = min(frame, clip.num_frames - 1)
+            return clip
+
+    def refine_current(self):
+        """Refine the clip's last engine segment through the recompose (docs/REFINE.md); its report is shown."""
+        with self._lock:
+            if self.clip is None:
+                raise ValueError("refine: generate a clip first")
+            started = time.time()
+            self.engine.cleanup = bool(self.cleanup_toggle.value)
+            self.say("refining ...")
+            frame = int(self.frame_slider.value)
+            clip = self._show_clip(self.engine.refine(self.clip), "refined", started)
             self.frame_slider.value = min(frame, clip.num_frames - 1)
             return clip
 

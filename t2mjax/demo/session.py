@@ -229,6 +229,17 @@ class DemoEngine:
         clip = self._with_engine_clip(None, 0, engine_clip, Segment(0, caption, False), head_rows, ())
         yield "clip", self._extend(clip, caption, rows, frames, key, False, index=1)
 
+    def refine(self, clip, steps=100):
+        """`clip` with its last engine segment refined (Engine.refine, the cleanup as the box says); frames before
+        that segment are kept. A free segment, or one continued inside another, has nothing refine can rerun."""
+        if clip.engine_clip is None or clip.segments[-1].free:
+            raise ValueError("refine: the clip ends in a free segment (no path to refine); generate with waypoints")
+        segment = clip.segments[-1]
+        refined = self.engine.refine([clip.engine_clip], steps=steps, cleanup=self.cleanup)[0]
+        rows = clip.waypoints[clip.waypoints[:, 0] >= segment.start]
+        new_notes = refined.notes[len(clip.engine_clip.notes):]
+        return self._with_engine_clip(clip, clip.engine_start, refined, segment, rows, tuple(clip.notes) + new_notes)
+
     def continue_from(self, clip, frame, caption, waypoints, frames, seed, free=False):
         """Keep frames [0, frame) of `clip`, generate [frame, frames) from where it stands at `frame`."""
         caption = _check_caption(caption)
