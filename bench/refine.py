@@ -45,7 +45,7 @@ def placement(batch):
     P, head, delta = P[:FRAMES], head[:FRAMES], delta[:FRAMES]
     s_body, s_ctrl = warp.arc_length(motion.root(body)[:, (0, 2)]), warp.arc_length(P)
     valid = int(warp.valid_length(s_body, s_ctrl))
-    tau = np.asarray(warp.a_warp(s_body, s_ctrl))
+    tau = np.array(warp.a_warp(s_body, s_ctrl))
     tau[valid:] = tau[valid - 1]
     frames = np.array([0, 100, FRAMES - 1])
     waypoints = np.concatenate([frames[:, None], P[frames]], axis=1).astype(np.float32)

@@ -85,6 +85,12 @@ def timing_change(refined):
     return metrics.timing_deviation(refined.tau, refined.reference_tau, refined.valid_len)
 
 
+def heading_jitter(refined):
+    """metrics.jitter of the delivered heading (degrees per frame): the yaw offset must not wiggle the facing
+    (a wiggle lowers skate a little and looks wrong)."""
+    return metrics.jitter(motion.heading_angle(refined.features), valid_len=refined.valid_len)
+
+
 def yaw_change(refined):
     """metrics.heading_error between the refined and the unrefined yaw offset (degrees)."""
     return metrics.heading_error(refined.delta, refined.reference_delta, valid_len=refined.valid_len)
@@ -92,7 +98,8 @@ def yaw_change(refined):
 
 # Weights: what each costs in loss: 1 cm of waypoint error 0.1, 1 cm of path change 0.05, a third of a body frame
 # 0.07, 1 degree of yaw 0.05, and 0.1 m/s of skate 0.3 (what refinement is for). Jerk keeps the path offset from
-# shaking the pelvis: a generated walk has ~90 m/s^3, 30 m/s^3 costs 0.09.
+# shaking the pelvis (a generated walk has ~90 m/s^3, 30 m/s^3 costs 0.09), jitter the yaw offset from wiggling
+# the facing (without it, the engine's jitter went from 0.39 to 1.66 deg/frame on the benchmark).
 DEFAULT = (
     Objective("waypoint_error", waypoint_error, 10.0, "m"),
     Objective("foot_skate", foot_skate, 3.0, "m/s"),
@@ -100,6 +107,7 @@ DEFAULT = (
     Objective("path_change", path_change, 5.0, "m"),
     Objective("timing_change", timing_change, 0.2, "frames"),
     Objective("yaw_change", yaw_change, 0.05, "deg"),
+    Objective("heading_jitter", heading_jitter, 0.5, "deg/frame"),
 )
 
 

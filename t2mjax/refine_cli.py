@@ -43,7 +43,7 @@ def add_refine_command(subparsers):
     refine.add_argument("--steps", type=_steps, default=DEFAULT_STEPS, help=f"Adam steps (default {DEFAULT_STEPS})")
     refine.add_argument("--weight", type=_weight, action="append", default=[], metavar="NAME=WEIGHT",
                         help="override an objective's weight (repeatable), e.g. foot_skate=5; names: waypoint_error, "
-                             "foot_skate, root_jerk, path_change, timing_change, yaw_change")
+                             "foot_skate, root_jerk, path_change, timing_change, yaw_change, heading_jitter")
     refine.add_argument("--no-cleanup", dest="cleanup", action="store_false",
                         help="skip the foot cleanup after the refinement (docs/CLEANUP.md)")
     refine.add_argument("--force", action="store_true", help="overwrite the output file")

@@ -20,6 +20,7 @@ class Clip:
     tokens: np.ndarray  # [N] body token ids
     follow_up_rounds: int  # cap-and-reinfer rounds this row took part in (summed over continued segments)
     # [T] the body frame shown at each frame, in the decode of `tokens` (token i covers body frames 4i .. 4i + 3):
-    # how continue_clip knows which tokens the clip had consumed by a frame.
+    # how continue_clip knows which tokens the clip had consumed by a frame, and what Engine.refine reruns the
+    # recompose from. None for a clip.npz written before tau was stored (outputs.load_clip).
     tau: np.ndarray
     notes: tuple = ()  # warnings recorded with the clip (e.g. a waypoint faster than the controller was trained on)
