@@ -43,7 +43,8 @@ END_SITE_FRACTION = 0.5
 _AXES = {"X": 0, "Y": 1, "Z": 2}
 
 
-def _children(parents):
+def children_of(parents):
+    """Each joint's children, in joint order, from its parents list (-1 for a root)."""
     children = [[] for _ in parents]
     for joint, parent in enumerate(parents):
         if parent >= 0:
@@ -123,7 +124,7 @@ def _numbers(values):
 
 
 def _hierarchy_lines(offsets, parents, names):
-    children = _children(parents)
+    children = children_of(parents)
     lines = ["HIERARCHY"]
 
     def emit(joint, depth):

@@ -14,20 +14,13 @@ rotation is then R_soma[j] = R_source[j] @ Q[j]^T: the source's rotation away fr
 
 import numpy as np
 
+from t2mjax import bvh as bvh_io
 from t2mjax import skeleton
 
 PARALLEL = 1e-3  # |sin| of the angle below which two directions cannot fix a twist
 
 
-def _children():
-    children = [[] for _ in skeleton.JOINT_NAMES]
-    for joint, parent in enumerate(skeleton.PARENTS):
-        if parent >= 0:
-            children[parent].append(joint)
-    return children
-
-
-_CHILDREN = _children()
+_CHILDREN = bvh_io.children_of(skeleton.PARENTS)
 
 
 def driven_descendants(skeleton_map, joint):
