@@ -46,9 +46,13 @@ def _kabsch(sources, targets):
     return vt.T @ np.diag([1.0, 1.0, sign]) @ u.T
 
 
+def _not_parallel(first, second):
+    return np.linalg.norm(np.cross(_unit(first), _unit(second))) > PARALLEL
+
+
 def _spans_two_directions(vectors):
     """True when some vector is not parallel to the first: then the bones alone fix the whole rotation."""
-    return any(np.linalg.norm(np.cross(_unit(vectors[0]), _unit(v))) > PARALLEL for v in vectors[1:])
+    return any(_not_parallel(vectors[0], v) for v in vectors[1:])
 
 
 def _frame(first, second):
@@ -60,8 +64,7 @@ def _frame(first, second):
 def _two_directions(sources, targets, where):
     """First pair matched exactly, the first later pair not parallel to it fixes the twist."""
     for index in range(1, len(sources)):
-        if (np.linalg.norm(np.cross(_unit(sources[0]), _unit(sources[index]))) > PARALLEL
-                and np.linalg.norm(np.cross(_unit(targets[0]), _unit(targets[index]))) > PARALLEL):
+        if _not_parallel(sources[0], sources[index]) and _not_parallel(targets[0], targets[index]):
             return _frame(targets[0], targets[index]) @ _frame(sources[0], sources[index]).T
     raise ValueError(f"{where}: one direction cannot fix a rotation; declare (another) non-parallel local "
                      f"axis in its 'axes' (docs/RETARGET.md)")
