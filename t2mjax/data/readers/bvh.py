@@ -59,9 +59,7 @@ def _read_soma(parsed, where):
     """posed_joints [T, 30, 3] (m) and global_rot_mats of a somaskel30 file, at 30 fps."""
     order = _match_joints(list(parsed.names), list(parsed.parents), where)
     checks.check_bvh_motion(parsed, where, kimodo.FPS)
-    local, offsets = bvh_io.local_transforms(parsed)
-    local, offsets = resample.resample_local(local, offsets, 1.0 / parsed.frame_time, kimodo.FPS)
-    joints, rotations = bvh_io.chain_transforms(local, offsets, parsed.parents)
+    joints, rotations = resample.kinematics_at(parsed, kimodo.FPS)
     joints = joints[:, order]
     return joints / _unit_scale(joints, where), rotations[:, order]
 

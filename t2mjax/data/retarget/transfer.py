@@ -53,9 +53,7 @@ def leg_scale(skeleton_map, parsed):
 
 def source_motion(parsed, skeleton_map):
     """(joints [T, J_source, 3] m, global_rot_mats [T, J_source, 3, 3]) in SOMA axes at 30 fps."""
-    local, offsets = bvh_io.local_transforms(parsed)
-    local, offsets = resample.resample_local(local, offsets, 1.0 / parsed.frame_time, TARGET_FPS)
-    joints, world = bvh_io.chain_transforms(local, offsets, parsed.parents)
+    joints, world = resample.kinematics_at(parsed, TARGET_FPS)
     to_soma = skeleton_map.to_soma
     joints = joints @ to_soma.T / skeleton_map.units_per_metre
     world = to_soma @ world @ to_soma.T
