@@ -11,7 +11,6 @@ Global rotations are the products of the local ones along the chain. Any other f
 
 import numpy as np
 
-from t2mjax import bvh as bvh_io
 from t2mjax import skeleton
 from t2mjax.data import records, resample, retarget
 from t2mjax.data.readers import checks, kimodo
@@ -67,10 +66,7 @@ def _read_soma(parsed, where):
 def read_motion(path):
     """(joints [T, 30, 3] in m, global rotations [T, 30, 3, 3]) of a BVH file, retargeted when it is another
     rig (raises ClipSkipped)."""
-    try:
-        parsed = bvh_io.parse_bvh(path)
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise records.ClipSkipped(records.UNREADABLE, f"{path.name}: not a readable BVH ({error})") from None
+    parsed = checks.load_bvh(path)
     if set(skeleton.JOINT_NAMES) <= set(parsed.names):
         joints, rotations = _read_soma(parsed, path.name)
     else:

@@ -4,10 +4,12 @@ Axis letters: T frames, J joints (30), C feature width.
 """
 
 import json
+import pathlib
 import zipfile
 
 import numpy as np
 
+from t2mjax import bvh as bvh_io
 from t2mjax import skeleton
 from t2mjax.data import records, resample
 
@@ -24,6 +26,15 @@ def load_npz(path):
             return {key: data[key] for key in data.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as error:
         raise records.ClipSkipped(records.UNREADABLE, f"{path.name}: not a readable .npz ({error})") from None
+
+
+def load_bvh(path):
+    """A BVH file parsed (t2mjax.bvh.ParsedBvh; UNREADABLE when it cannot be read or parsed)."""
+    try:
+        return bvh_io.parse_bvh(path)
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise records.ClipSkipped(records.UNREADABLE, f"{pathlib.Path(path).name}: not a readable BVH "
+                                                      f"({error})") from None
 
 
 def load_npy(path, mmap=False):

@@ -11,8 +11,6 @@ Entry points:
 
 import pathlib
 
-from t2mjax import bvh as bvh_io
-from t2mjax.data import records
 from t2mjax.data.readers import checks
 from t2mjax.data.retarget import skeleton_map, transfer
 
@@ -27,9 +25,4 @@ def retarget_parsed(parsed, path):
 
 
 def read_foreign_bvh(path):
-    try:
-        parsed = bvh_io.parse_bvh(path)
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        where = pathlib.Path(path).name
-        raise records.ClipSkipped(records.UNREADABLE, f"{where}: not a readable BVH ({error})") from None
-    return retarget_parsed(parsed, path)
+    return retarget_parsed(checks.load_bvh(path), path)
