@@ -138,7 +138,7 @@ def test_the_sample_files_hips_offsets_split_by_actor_style_group():
     groups = {}
     for path in sorted((SAMPLE / "data").glob("*.bvh")):
         style = bandai.read_labels(path)["style"]
-        groups.setdefault(tuple(bandai.hips_offset(path)), set()).add(style)
+        groups.setdefault(tuple(bandai.hips_offset(bvh.parse_bvh(path))), set()).add(style)
     assert len(groups) == 3
     for styles in groups.values():
         actors = {bandai.ACTOR_OF_STYLE[style] for style in styles}

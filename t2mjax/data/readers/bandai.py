@@ -47,23 +47,16 @@ def _vocabulary(cfg_dir):
     return label_captions.read_vocabulary(cfg_dir)
 
 
-def hips_offset(path):
-    """The Hips joint's OFFSET (file units) from the hierarchy, or None when the file has no Hips joint."""
-    with open(path, encoding="utf-8", errors="replace") as stream:
-        found = False
-        for line in stream:
-            words = line.split()
-            if words[:1] == ["MOTION"]:
-                return None
-            if words[:2] == ["JOINT", HIPS] or words[:2] == ["ROOT", HIPS]:
-                found = True
-            elif found and words[:1] == ["OFFSET"]:
-                return [float(value) for value in words[1:4]]
-    return None
+def hips_offset(parsed):
+    """The Hips joint's OFFSET (file units) of a parsed BVH (t2mjax.bvh.ParsedBvh), or None when it has no Hips."""
+    if HIPS not in parsed.names:
+        return None
+    return [float(value) for value in parsed.offsets[parsed.names.index(HIPS)]]
 
 
 def read_labels(path):
-    """{"corpus", "content", "style", "take", "actor", "hips_offset"} of a corpus BVH file (raises ClipSkipped).
+    """{"corpus", "content", "style", "take", "actor"} of a corpus BVH file (raises ClipSkipped); read_clip adds
+    "hips_offset" from the parsed file.
 
     The name gives content, style and take; the JSON beside it, when there, must agree with the name."""
     path = pathlib.Path(path)
@@ -93,7 +86,7 @@ def read_labels(path):
             raise records.ClipSkipped(records.BAD_META, f"{annotation.name}: labels {indices} mean {given}, the file "
                                                         f"name says {(content, style)}")
     return {"corpus": CORPUS, "content": content, "style": style, "take": int(match["take"]),
-            "actor": ACTOR_OF_STYLE.get(style), "hips_offset": hips_offset(path)}
+            "actor": ACTOR_OF_STYLE.get(style)}
 
 
 def captions(labels, num_frames):
@@ -106,6 +99,8 @@ def read_clip(path):
     """The RawClip of a corpus BVH file, with its labels (raises ClipSkipped)."""
     path = pathlib.Path(path)
     labels = read_labels(path)
-    joints, rotations = bvh.read_motion(path)
+    parsed = checks.load_bvh(path)  # read once: the motion and the Hips OFFSET both come from it
+    joints, rotations = bvh.motion_of(parsed, path)
+    labels["hips_offset"] = hips_offset(parsed)
     return records.RawClip(records.SOMA369, kimodo.FPS, captions(labels, len(joints)), joints=joints,
                            rotations=rotations, labels=labels)

@@ -66,7 +66,11 @@ def _read_soma(parsed, where):
 def read_motion(path):
     """(joints [T, 30, 3] in m, global rotations [T, 30, 3, 3]) of a BVH file, retargeted when it is another
     rig (raises ClipSkipped)."""
-    parsed = checks.load_bvh(path)
+    return motion_of(checks.load_bvh(path), path)
+
+
+def motion_of(parsed, path):
+    """read_motion of an already parsed file (t2mjax.data.readers.checks.load_bvh) found at `path`."""
     if set(skeleton.JOINT_NAMES) <= set(parsed.names):
         joints, rotations = _read_soma(parsed, path.name)
     else:
