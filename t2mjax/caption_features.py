@@ -85,14 +85,16 @@ def controller_caption_features(captions, meta, caption_dim, text_encoder=None, 
         if not isinstance(text_encoder, SentenceEncoder):
             raise ValueError(f"{where}: its caption features are all-MiniLM-L6-v2's (meta caption_features kind "
                              f"'minilm'); give a bundle whose minilm component encodes the captions")
-        if text_encoder.width != caption_dim:
-            raise ValueError(f"{where}: caption_dim is {caption_dim}, but the MiniLM encoder gives "
-                             f"{text_encoder.width}-wide features; the bundle does not match the controller")
-        return np.asarray(text_encoder.encode(captions), np.float32)
+        return _encoded(text_encoder, captions, caption_dim, "MiniLM encoder", where)
     if text_encoder is None or hasattr(text_encoder, "match") or isinstance(text_encoder, SentenceEncoder):
         raise ValueError(f"{where}: its caption features are CLIP's (meta caption_features kind 'clip'); give a "
                          f"bundle whose clip component encodes the captions (--bundle)")
+    return _encoded(text_encoder, captions, caption_dim, "CLIP text tower", where)
+
+
+def _encoded(text_encoder, captions, caption_dim, encoder_name, where):
+    """The encoder's features float32 [B, caption_dim] of `captions`, once its width is the controller's."""
     if text_encoder.width != caption_dim:
-        raise ValueError(f"{where}: caption_dim is {caption_dim}, but the CLIP text tower gives {text_encoder.width}-"
+        raise ValueError(f"{where}: caption_dim is {caption_dim}, but the {encoder_name} gives {text_encoder.width}-"
                          f"wide features; the bundle does not match the controller")
     return np.asarray(text_encoder.encode(captions), np.float32)
