@@ -43,17 +43,11 @@ def _padded(joints):
     return np.concatenate([joints, np.repeat(joints[-1:], extra, axis=0)]) if extra else joints
 
 
-def planted_toe_heights(joints):
-    toes = joints[:, list(skeleton.TOE_JOINTS)]
-    speed = np.linalg.norm(np.diff(toes, axis=0), axis=-1) * transfer.TARGET_FPS
-    return toes[:-1, :, 1][speed < transfer.PLANTED_SPEED]
-
-
 def plausibility(joints):
     heading = np.unwrap(np.asarray(motion.heading_from_joints(_padded(joints)))[:len(joints)])
     path = joints[::PATH_STEP, 0, [0, 2]]
     duration = (len(joints) - 1) / transfer.TARGET_FPS
-    planted = planted_toe_heights(joints)
+    planted = transfer.planted_toe_heights(joints)
     return {
         "frames": len(joints),
         "bone_error_m": float(np.abs(skeleton.bone_lengths(joints) - REST_LENGTHS).max()),

@@ -89,13 +89,18 @@ def soma_joints(global_rot_mats, pelvis):
     return joints
 
 
-def ground_offset(joints):
-    """Height to add so that the clip's planted toes sit at PLANTED_TOE_HEIGHT (median over planted frames)."""
+def planted_toe_heights(joints):
+    """Toe heights [P] of the frames where a toe is planted (slower than PLANTED_SPEED to the next frame)."""
     toes = joints[:, list(skeleton.TOE_JOINTS)]
     speed = np.linalg.norm(np.diff(toes, axis=0), axis=-1) * TARGET_FPS
-    heights = toes[:-1, :, 1]
-    planted = heights[speed < PLANTED_SPEED]
+    return toes[:-1, :, 1][speed < PLANTED_SPEED]
+
+
+def ground_offset(joints):
+    """Height to add so that the clip's planted toes sit at PLANTED_TOE_HEIGHT (median over planted frames)."""
+    planted = planted_toe_heights(joints)
     if planted.size == 0:
+        heights = joints[:-1, list(skeleton.TOE_JOINTS), 1]
         planted = heights[heights <= np.percentile(heights, LOW_TOE_QUANTILE)]
     return PLANTED_TOE_HEIGHT - float(np.median(planted))
 
