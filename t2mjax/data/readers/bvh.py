@@ -11,7 +11,6 @@ Global rotations are the products of the local ones along the chain. Any other f
 
 import numpy as np
 
-from t2mjax import bvh as bvh_io
 from t2mjax import skeleton
 from t2mjax.data import records, resample, retarget
 from t2mjax.data.readers import checks, kimodo
@@ -59,9 +58,7 @@ def _read_soma(parsed, where):
     """posed_joints [T, 30, 3] (m) and global_rot_mats of a somaskel30 file, at 30 fps."""
     order = _match_joints(list(parsed.names), list(parsed.parents), where)
     checks.check_bvh_motion(parsed, where, kimodo.FPS)
-    local, offsets = bvh_io.local_transforms(parsed)
-    local, offsets = resample.resample_local(local, offsets, 1.0 / parsed.frame_time, kimodo.FPS)
-    joints, rotations = bvh_io.chain_transforms(local, offsets, parsed.parents)
+    joints, rotations = resample.kinematics_at(parsed, kimodo.FPS)
     joints = joints[:, order]
     return joints / _unit_scale(joints, where), rotations[:, order]
 
@@ -69,10 +66,11 @@ def _read_soma(parsed, where):
 def read_motion(path):
     """(joints [T, 30, 3] in m, global rotations [T, 30, 3, 3]) of a BVH file, retargeted when it is another
     rig (raises ClipSkipped)."""
-    try:
-        parsed = bvh_io.parse_bvh(path)
-    except (OSError, UnicodeDecodeError, ValueError) as error:
-        raise records.ClipSkipped(records.UNREADABLE, f"{path.name}: not a readable BVH ({error})") from None
+    return motion_of(checks.load_bvh(path), path)
+
+
+def motion_of(parsed, path):
+    """read_motion of an already parsed file (t2mjax.data.readers.checks.load_bvh) found at `path`."""
     if set(skeleton.JOINT_NAMES) <= set(parsed.names):
         joints, rotations = _read_soma(parsed, path.name)
     else:

@@ -53,9 +53,7 @@ def leg_scale(skeleton_map, parsed):
 
 def source_motion(parsed, skeleton_map):
     """(joints [T, J_source, 3] m, global_rot_mats [T, J_source, 3, 3]) in SOMA axes at 30 fps."""
-    local, offsets = bvh_io.local_transforms(parsed)
-    local, offsets = resample.resample_local(local, offsets, 1.0 / parsed.frame_time, TARGET_FPS)
-    joints, world = bvh_io.chain_transforms(local, offsets, parsed.parents)
+    joints, world = resample.kinematics_at(parsed, TARGET_FPS)
     to_soma = skeleton_map.to_soma
     joints = joints @ to_soma.T / skeleton_map.units_per_metre
     world = to_soma @ world @ to_soma.T
@@ -91,13 +89,18 @@ def soma_joints(global_rot_mats, pelvis):
     return joints
 
 
-def ground_offset(joints):
-    """Height to add so that the clip's planted toes sit at PLANTED_TOE_HEIGHT (median over planted frames)."""
+def planted_toe_heights(joints):
+    """Toe heights [P] of the frames where a toe is planted (slower than PLANTED_SPEED to the next frame)."""
     toes = joints[:, list(skeleton.TOE_JOINTS)]
     speed = np.linalg.norm(np.diff(toes, axis=0), axis=-1) * TARGET_FPS
-    heights = toes[:-1, :, 1]
-    planted = heights[speed < PLANTED_SPEED]
+    return toes[:-1, :, 1][speed < PLANTED_SPEED]
+
+
+def ground_offset(joints):
+    """Height to add so that the clip's planted toes sit at PLANTED_TOE_HEIGHT (median over planted frames)."""
+    planted = planted_toe_heights(joints)
     if planted.size == 0:
+        heights = joints[:-1, list(skeleton.TOE_JOINTS), 1]
         planted = heights[heights <= np.percentile(heights, LOW_TOE_QUANTILE)]
     return PLANTED_TOE_HEIGHT - float(np.median(planted))
 
