@@ -21,6 +21,8 @@ PUBLISHED = (
     ("C-T2M", 3.94, 0.957, 0.583, 0.582),
 )
 PUBLISHED_COLUMNS = ("root_error_cm", "acc_10cm", "foot_skate_mps", "contact_consistency")
+# Beside them in the compact table: Kimodo's FootSkateFromHeight, which the published table does not give.
+OWN_COLUMNS = ("foot_skate_from_height_mps",)
 MEDIAN_METRICS = ("heading_error_deg", "jitter_deg_per_frame", "waypoint_error_cm", "acc_10cm", "path_error_cm",
                   "foot_skate_mps")
 
@@ -55,16 +57,17 @@ def _cells(values):
 
 def overall_table(summary, variants, with_published=True):
     """The compact table: the published table's four columns, one row per system, the published rows after."""
-    labels = [scoring.METRICS[name][0] for name in PUBLISHED_COLUMNS]
+    columns = PUBLISHED_COLUMNS + OWN_COLUMNS
+    labels = [scoring.METRICS[name][0] for name in columns]
     lines = ["| system | cases | " + " | ".join(labels) + " |", "|---" * (len(labels) + 2) + "|"]
     for variant in variants:
         cell = summary[variant][OVERALL]
         lines.append(f"| {variant} | {cell['cases']} | "
-                     + " | ".join(_cells((name, cell[name]) for name in PUBLISHED_COLUMNS)) + " |")
+                     + " | ".join(_cells((name, cell[name]) for name in columns)) + " |")
     if with_published:
         for name, *values in PUBLISHED:
             lines.append(f"| published: {name} ({PUBLISHED_SPLIT}; another split) | 256 | "
-                         + " | ".join(_cells(zip(PUBLISHED_COLUMNS, values))) + " |")
+                         + " | ".join(_cells(zip(PUBLISHED_COLUMNS, values)) + ["–"] * len(OWN_COLUMNS)) + " |")
     return lines
 
 
@@ -110,7 +113,10 @@ def markdown(summary, variants, modes, seconds, header=(), medians_=None):
              "they are printed for scale, not as a like-for-like comparison.", "",
              *overall_table(summary, variants), "",
              "## Every metric, per mode", "",
-             "Definitions: docs/EVALUATION.md. skate: mean foot-joint speed (m/s) in predicted contact; traj err: "
+             "Definitions: docs/EVALUATION.md. skate (contact channel): mean foot-joint speed (m/s) where the "
+             "system's own contact channel says contact; skate (toe height): mean toe speed while the toe is below "
+             "5 cm (Kimodo FootSkateFromHeight, from the joints alone); contact: agreement of the contact channel "
+             "with the contacts detected from the joints (speed < 0.15 m/s, height < 0.10 m); traj err: "
              "share of cases with a constrained frame farther than 20 / 50 cm; loc err: share of constrained frames "
              "farther than 50 cm; valid: share of the frames before the body ran out of travel.", "",
              *full_table(summary, variants, modes), "", *median_lines,

@@ -15,9 +15,10 @@ from t2mjax import metrics, motion
 METRICS = {
     "root_error_cm": ("root err cm", "{:.2f}"),
     "acc_10cm": ("acc <= 10 cm", "{:.3f}"),
-    "foot_skate_mps": ("skate m/s", "{:.3f}"),
+    "foot_skate_mps": ("skate m/s (contact channel)", "{:.3f}"),
+    "foot_skate_from_height_mps": ("skate m/s (toe height)", "{:.3f}"),  # never reads the channel the system writes
     "skate_ratio": ("skate ratio", "{:.3f}"),
-    "contact_consistency": ("contact", "{:.3f}"),
+    "contact_consistency": ("contact: channel vs joints", "{:.3f}"),
     "traj_fail_20cm": ("traj err 20 cm", "{:.3f}"),
     "traj_fail_50cm": ("traj err 50 cm", "{:.3f}"),
     "loc_fail_50cm": ("loc err 50 cm", "{:.3f}"),
@@ -28,7 +29,7 @@ METRICS = {
     "path_error_cm": ("path err cm", "{:.1f}"),
     "valid_fraction": ("valid", "{:.3f}"),
 }
-EXTRA = ("foot_skate_from_height_mps", "loc_fail_20cm", "constrained_frames")  # in the per-case lines only
+EXTRA = ("loc_fail_20cm", "constrained_frames")  # in the per-case lines only
 
 
 def score(features_BF, valid_B, frames_B, waypoints_BK3, mask_BK, gt_heading_BF, gt_path_BF2, fps=30.0):
