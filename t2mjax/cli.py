@@ -27,7 +27,7 @@ PUBLISHED_FILES = (
 DEFAULT_FRAMES = 200
 BUNDLE_ENV = "T2MJAX_BUNDLE"
 # Components with a trainer under train/; each trainer owns its own options (python -m train.NAME --help).
-TRAINABLE = ("controller", "vq", "gpt")
+TRAINABLE = ("controller", "vq", "gpt", "motion_evaluator")
 JOB_KEYS = {"caption", "waypoints", "frames", "seed", "name"}
 
 

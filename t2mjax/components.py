@@ -14,7 +14,7 @@ import dataclasses
 import json
 import os
 
-from t2mjax import checkpoint, clip, controller, gpt, text_table, vq
+from t2mjax import checkpoint, clip, controller, gpt, motion_evaluator, text_table, vq
 
 FORMAT = "t2mjax.component"
 VERSION = 1
@@ -35,6 +35,7 @@ KINDS = {
     "gpt": Kind(gpt.GPTConfig, gpt.init, gpt.abstract),
     "controller": Kind(controller.ControllerConfig, controller.init, controller.abstract),
     "text": Kind(text_table.TextTableConfig, text_table.init, text_table.abstract),
+    "motion_evaluator": Kind(motion_evaluator.EvaluatorConfig, motion_evaluator.init, motion_evaluator.abstract),
 }
 
 

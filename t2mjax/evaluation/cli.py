@@ -80,6 +80,10 @@ def run_eval(args):
     from t2mjax.evaluation import cases as cases_io
     from t2mjax.evaluation import plots, report, runner
 
+    if args.per_cell is not None and args.only_clips is not None:
+        args.command_parser.error("--per-cell and --only-clips both choose the clips: give one")
+    if args.gifs and args.body_evaluator is None:
+        args.command_parser.error("--gifs needs --body-evaluator (the gifs show the cases it keeps)")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = not args.quiet
@@ -88,7 +92,12 @@ def run_eval(args):
         cases = cases_io.read_cases(args.cases)
     else:
         split = None if args.split == "all" else args.split
-        built = cases_io.build_cases(dataset, args.modes, args.seeds, args.max_frames, split, args.only_clips)
+        only_clips = args.only_clips
+        if args.per_cell is not None:
+            from t2mjax.evaluation import labels
+
+            only_clips = labels.clips_per_cell(dataset, split, args.per_cell)
+        built = cases_io.build_cases(dataset, args.modes, args.seeds, args.max_frames, split, only_clips)
         cases = cases_io.read_cases(cases_io.write_cases(out / "cases", built).parent)  # what runs is what is on disk
     cases_io.check_against(cases, dataset)
     print(f"t2mjax eval: {len(cases)} cases" + ("" if args.cases else f" written to {out / 'cases'}"), file=sys.stderr)
@@ -104,22 +113,37 @@ def run_eval(args):
     text_encoder = None
     if controller is not None and engine is None and args.bundle is not None:
         text_encoder = _text_encoder(args.bundle)
+    body, body_error = None, None
+    if args.body_evaluator is not None:  # a dataset without labels: the path metrics still run, then the error
+        from t2mjax.evaluation import body_eval
+
+        body, case_labels, body_error = body_eval.prepare(args.body_evaluator, dataset, cases, args.gifs or 0)
     result = runner.evaluate(cases, dataset, args.systems, controller=controller, engine=engine,
                              text_encoder=text_encoder, cleanup=args.cleanup, batch_size=args.batch_size,
-                             bucket_limit=max(args.max_frames, max(case.frames for case in cases)), progress=progress)
+                             bucket_limit=max(args.max_frames, max(case.frames for case in cases)), progress=progress,
+                             collect=body)
     modes = list(dict.fromkeys(case.mode for case in cases))
     summary = report.summarise(result.records, result.variants, modes)
     medians = report.medians(result.records, result.variants, modes)
     report.write_records(out / "records.jsonl", result.records)
-    (out / "summary.json").write_text(json.dumps({"summary": summary, "median": medians, "seconds": result.seconds},
-                                                 indent=1) + "\n")
     text = report.markdown(summary, result.variants, modes, result.seconds, _header(args, dataset, cases, controller,
                                                                                    engine), medians)
+    body_rows = None
+    if body is not None:
+        body_lines, body_rows = body_eval.finish(body, case_labels, cases, dataset, out)
+        text += "\n" + "\n".join(body_lines)
+    elif body_error is not None:
+        text += f"\n## Body fidelity (trained evaluator)\n\nNot run: {body_error}\n"
+    (out / "summary.json").write_text(json.dumps({"summary": summary, "median": medians, "seconds": result.seconds,
+                                                  **({"body": body_eval.rows_json(body_rows)} if body_rows else {})}, indent=1) + "\n")
     (out / "report.md").write_text(text, encoding="utf-8")
     if not args.no_plots:
         plots.write_plots(result.records, result.variants, out / "plots")
     print("\n".join(report.overall_table(summary, result.variants)))
     print(f"t2mjax eval: report in {out / 'report.md'}", file=sys.stderr)
+    if body_error is not None:
+        print(f"t2mjax eval: error: --body-evaluator: {body_error} (the path metrics above ran)", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -154,6 +178,8 @@ def add_eval_commands(subparsers):
     parser.add_argument("--only-clips", type=_clip_list, default=None, metavar="ID[,ID]",
                         help="draw cases from these clips only (ids or their last part, e.g. a controller run's "
                              "--held-out clips)")
+    parser.add_argument("--per-cell", type=argtypes.positive_int, default=None, metavar="N",
+                        help="draw cases from at most N clips of each content x style cell (labelled datasets)")
     parser.add_argument("--cases", type=argtypes.existing_dir,
                         help="evaluate the cases in this folder (cases.json + Kimodo case folders) instead of "
                              "drawing new ones")
@@ -163,6 +189,12 @@ def add_eval_commands(subparsers):
     parser.add_argument("--batch-size", type=argtypes.positive_int, default=128,
                         help="cases per jitted call (default 128)")
     parser.add_argument("--no-plots", action="store_true", help="skip the matplotlib plots")
+    parser.add_argument("--body-evaluator", nargs="?", const="default", default=None, metavar="DIR",
+                        help="also judge the body with the trained evaluator (content/style accuracy, FID, diversity, "
+                             "multimodality); DIR: a motion_evaluator component (default: the shipped one); needs "
+                             "labelled clips")
+    parser.add_argument("--gifs", type=argtypes.positive_int, default=None, metavar="N",
+                        help="with --body-evaluator: side-view gifs of N cases (ground truth beside each system)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.set_defaults(run=run_eval, command_parser=parser)
     return parser

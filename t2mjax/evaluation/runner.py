@@ -149,12 +149,13 @@ def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fp
 
 
 def evaluate(cases, dataset, system_names, controller=None, engine=None, text_encoder=None, cleanup=False,
-             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True):
+             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True, collect=None):
     """Score `system_names` on `cases` of `dataset` (a MotionDataset); with cleanup, each also after
     t2mjax.cleanup.cleanup ("<system>+cleanup"). controller: a Controller (load_controller) for controller and
     naive; engine: a t2mjax.engine.Engine for engine; text_encoder: a CaptionEncoder for a controller with CLIP
     caption features (default: the engine's). bucket_limit: the largest frame bucket (default: the longest case
-    rounded up to the frame buckets)."""
+    rounded up to the frame buckets). collect: called as collect(variant, case indices, features [B, F, 369],
+    valid_len [B]) on each chunk's output (raw and cleaned), e.g. to embed it for the body evaluator."""
     names = check_systems(system_names, controller, engine)
     positions, captions = _check_inputs(cases, dataset, names, controller, engine, text_encoder)
     fps = float(dataset.fps)
@@ -171,12 +172,16 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
             scores = jax.device_get(_score(features, valid, arrays.frames, arrays.waypoints, arrays.mask, gt_heading,
                                            gt_path, fps))
             raw.update((index, _record(cases[index], name, scores, row)) for row, index in enumerate(chunk.cases))
+            if collect is not None:
+                collect(name, chunk.cases, np.asarray(features), np.asarray(valid))
             if cleanup:
                 cleanup_started = time.perf_counter()
                 pinned, report = _cleanup(features, None, valid, fps=fps)
                 scores = jax.device_get(_score(pinned, valid, arrays.frames, arrays.waypoints, arrays.mask,
                                                gt_heading, gt_path, fps))
                 report = jax.device_get(report)
+                if collect is not None:
+                    collect(name + CLEANUP_SUFFIX, chunk.cases, np.asarray(pinned), np.asarray(valid))
                 cleaned.update((index, _record(cases[index], name + CLEANUP_SUFFIX, scores, row, report))
                                for row, index in enumerate(chunk.cases))
                 cleanup_seconds += time.perf_counter() - cleanup_started
