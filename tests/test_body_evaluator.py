@@ -112,3 +112,10 @@ def test_eval_without_labels_runs_the_path_metrics_then_names_what_is_missing(da
     text = (out / "report.md").read_text()
     assert "root err cm" in text and "Not run: dataset" in text  # the path table is there, then the reason
     assert len((out / "records.jsonl").read_text().splitlines()) == 4
+
+
+def test_per_cell_takes_at_most_n_clips_of_each_cell(datasets):
+    labelled = store.MotionDataset(datasets / "labelled")
+    assert labels_io.clips_per_cell(labelled, "test", 1) == ["05_root_path", "06_root_waypoints"]
+    with pytest.raises(ValueError, match=r"clips have no labels .* --per-cell needs a content and a style label"):
+        labels_io.clips_per_cell(store.MotionDataset(datasets / "plain"), None, 1)
