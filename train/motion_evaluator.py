@@ -144,11 +144,9 @@ def main(argv=None):
     held_out = labelled_clips(dataset, "test")
     meta = {"trained": {**run, "dataset": str(pathlib.Path(args.dataset).resolve().name),
                         "command": "python -m train.motion_evaluator " + " ".join(argv or sys.argv[1:])}}
-    component = components.save(args.out, "motion_evaluator", variables, cfg, meta, force=True) if args.force \
-        else components.save(args.out, "motion_evaluator", variables, cfg, meta)
     if held_out:
-        meta["held_out"] = held_out_accuracy(component, held_out)
-        component = components.save(args.out, "motion_evaluator", variables, cfg, meta, force=True)
+        meta["held_out"] = held_out_accuracy(components.Component("motion_evaluator", cfg, variables, meta), held_out)
+    component = components.save(args.out, "motion_evaluator", variables, cfg, meta, force=args.force)
     (pathlib.Path(args.out) / "CARD.md").write_text("\n".join(card_lines(component, meta)) + "\n", encoding="utf-8")
     print(json.dumps(meta, indent=1))
     return 0

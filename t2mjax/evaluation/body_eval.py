@@ -79,7 +79,8 @@ def body_rows(collector, cases, case_labels, held_out, training):
 
 def rows_json(rows):
     """The rows with NOT_SCORED as None (JSON has no NaN)."""
-    return {name: {key: (None if value != value else value) for key, value in row.items()} for name, row in rows.items()}
+    return {name: {key: (None if value != value else value) for key, value in row.items()}
+            for name, row in rows.items()}
 
 
 def body_table(rows):

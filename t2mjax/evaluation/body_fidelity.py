@@ -14,6 +14,7 @@ Tevet et al. 2023, section on action-to-motion, after Action2Motion):
 """
 
 import functools
+import pathlib
 
 import jax
 import numpy as np
@@ -28,8 +29,6 @@ CHUNK = 256  # windows per jitted call
 
 
 def default_path():
-    import pathlib
-
     return pathlib.Path(__file__).resolve().parents[1] / "models" / DEFAULT_EVALUATOR
 
 

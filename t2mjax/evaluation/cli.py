@@ -134,8 +134,9 @@ def run_eval(args):
         text += "\n" + "\n".join(body_lines)
     elif body_error is not None:
         text += f"\n## Body fidelity (trained evaluator)\n\nNot run: {body_error}\n"
+    body_json = {"body": body_eval.rows_json(body_rows)} if body_rows else {}
     (out / "summary.json").write_text(json.dumps({"summary": summary, "median": medians, "seconds": result.seconds,
-                                                  **({"body": body_eval.rows_json(body_rows)} if body_rows else {})}, indent=1) + "\n")
+                                                  **body_json}, indent=1) + "\n")
     (out / "report.md").write_text(text, encoding="utf-8")
     if not args.no_plots:
         plots.write_plots(result.records, result.variants, out / "plots")
