@@ -31,7 +31,7 @@ def require_labels(dataset, clip_ids, what="the body evaluator"):
     if lacking:
         shown = ", ".join(lacking[:3]) + (f" and {len(lacking) - 3} more" if len(lacking) > 3 else "")
         raise ValueError(f"dataset {dataset.directory}: {len(lacking)} of {len(found) + len(lacking)} clips have no "
-                         f"labels {list(LABEL_FIELDS)} in index.json ('labels'): {shown}. {what} needs a content "
+                         f"labels {list(LABEL_FIELDS)} in index.json ('labels'): {shown}; {what} needs a content "
                          f"and a style label per clip (a labelled corpus, e.g. Bandai-Namco-2: docs/DATA.md)")
     return found
 
