@@ -14,7 +14,7 @@ import dataclasses
 import json
 import os
 
-from t2mjax import checkpoint, clip, controller, gpt, minilm, text_table, vq
+from t2mjax import checkpoint, clip, controller, gpt, minilm, motion_evaluator, text_table, vq
 
 FORMAT = "t2mjax.component"
 VERSION = 1
@@ -36,6 +36,7 @@ KINDS = {
     "controller": Kind(controller.ControllerConfig, controller.init, controller.abstract),
     "text": Kind(text_table.TextTableConfig, text_table.init, text_table.abstract),
     "minilm": Kind(minilm.MiniLMConfig, minilm.init, minilm.abstract),
+    "motion_evaluator": Kind(motion_evaluator.EvaluatorConfig, motion_evaluator.init, motion_evaluator.abstract),
 }
 
 

@@ -155,13 +155,15 @@ def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fp
 
 
 def evaluate(cases, dataset, system_names, controller=None, engine=None, text_encoder=None, cleanup=False,
-             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True, refine_steps=0):
+             batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True, refine_steps=0, collect=None):
     """Score `system_names` on `cases` of `dataset` (a MotionDataset); with cleanup, each also after
     t2mjax.cleanup.cleanup ("<system>+cleanup"). controller: a Controller (load_controller) for controller and
     naive; engine: a t2mjax.engine.Engine for engine; text_encoder: a CaptionEncoder for a controller with CLIP
     caption features (default: the engine's). bucket_limit: the largest frame bucket (default: the longest case
     rounded up to the frame buckets). refine_steps > 0: the engine's clips also after Engine.refine with that many
-    steps ("engine+refine", and "engine+refine+cleanup" with cleanup)."""
+    steps ("engine+refine", and "engine+refine+cleanup" with cleanup). collect: called as collect(variant, case
+    indices, features [B, F, 369], valid_len [B]) on each chunk's output (raw and cleaned), e.g. to embed it for
+    the body evaluator."""
     names = check_systems(system_names, controller, engine)
     if refine_steps and "engine" not in names:
         raise ValueError(f"refine_steps: {refine_steps} refines the engine's clips; add engine to the systems")
@@ -181,12 +183,16 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
             scores = jax.device_get(_score(features, valid, arrays.frames, arrays.waypoints, arrays.mask, gt_heading,
                                            gt_path, fps))
             raw.update((index, _record(cases[index], name, scores, row)) for row, index in enumerate(chunk.cases))
+            if collect is not None:
+                collect(name, chunk.cases, np.asarray(features), np.asarray(valid))
             if cleanup:
                 cleanup_started = time.perf_counter()
                 pinned, report = _cleanup(features, None, valid, fps=fps)
                 scores = jax.device_get(_score(pinned, valid, arrays.frames, arrays.waypoints, arrays.mask,
                                                gt_heading, gt_path, fps))
                 report = jax.device_get(report)
+                if collect is not None:
+                    collect(name + CLEANUP_SUFFIX, chunk.cases, np.asarray(pinned), np.asarray(valid))
                 cleaned.update((index, _record(cases[index], name + CLEANUP_SUFFIX, scores, row, report))
                                for row, index in enumerate(chunk.cases))
                 cleanup_seconds += time.perf_counter() - cleanup_started
@@ -195,10 +201,15 @@ def evaluate(cases, dataset, system_names, controller=None, engine=None, text_en
                 refined_features, _, _ = _padded_clips(engine.refine(clips, steps=refine_steps, cleanup=False), arrays)
                 _score_variant(refined, cases, chunk, name + REFINE_SUFFIX, refined_features, valid, arrays, gt_heading,
                                gt_path, fps)
+                if collect is not None:
+                    collect(name + REFINE_SUFFIX, chunk.cases, np.asarray(refined_features), np.asarray(valid))
                 if cleanup:
                     pinned, report = _cleanup(refined_features, None, valid, fps=fps)
                     _score_variant(refined_cleaned, cases, chunk, name + REFINE_SUFFIX + CLEANUP_SUFFIX, pinned, valid,
                                    arrays, gt_heading, gt_path, fps, jax.device_get(report))
+                    if collect is not None:
+                        collect(name + REFINE_SUFFIX + CLEANUP_SUFFIX, chunk.cases, np.asarray(pinned),
+                                np.asarray(valid))
                 refine_seconds += time.perf_counter() - refine_started
         seconds[name] = time.perf_counter() - started - cleanup_seconds - refine_seconds
         variants.append(name)
