@@ -1,0 +1,60 @@
+#!/usr/bin/env bash
+# Retrains the whole model from the captured corpus (Bandai-Namco-2 retargeted onto SOMA-30, docs/DATA.md):
+#   dataset (mirrored; reused when $DATA/index.json exists) -> scripts/train_body.sh (VQ-VAE, then the windowed
+#   body GPT on MiniLM caption features) -> controller on the corpus' root paths (python -m train.controller,
+#   the same features, the five waypoint modes) -> `t2mjax bundle --minilm` -> VQ reconstruction on the
+#   held-out takes (bench/vq_recon.py) -> `t2mjax eval` of the engine on the corpus' test split.
+# Every training stage resumes from its last checkpoint: rerun with the same RUNS and a budget at least as
+# large (budgets are minutes of loop time summed over resumes), e.g. VQ_MINUTES=120 to go on for 2 hours in
+# all. The budgets below are sized for a short trial on the project's 2-core CPU. Run after scripts/setup.sh.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=.venv/bin/python
+SRC=${SRC:-../shared/data/bandai-namco-2}
+DATA=${DATA:-runs/data/captured}
+RUNS=${RUNS:-runs/captured}
+MODEL=${MODEL:-$RUNS/bundle}  # copy to t2mjax/models/ only when its figures are worth shipping (CARD.md)
+VQ_MINUTES=${VQ_MINUTES:-10}
+GPT_MINUTES=${GPT_MINUTES:-10}
+CONTROLLER_MINUTES=${CONTROLLER_MINUTES:-10}
+REAL_SHARE=${REAL_SHARE:-0.75}  # share of controller windows cut from the corpus' real root paths
+EVAL_CLIPS=${EVAL_CLIPS:-}  # ID[,ID] of test clips for `t2mjax eval`; empty: the whole test split
+EVAL_SEEDS=${EVAL_SEEDS:-1}
+step() { echo "== $* ($(date -u +%H:%M:%S))"; }
+timed() { local start=$SECONDS; "$@"; echo "   ($((SECONDS - start)) s)"; }
+START=$SECONDS
+mkdir -p "$RUNS"
+
+if [ ! -f "$DATA/index.json" ]; then
+    step "dataset: $SRC -> $DATA (mirrored copies included)"
+    timed "$PY" -m t2mjax data build "$SRC" --mirror --out "$DATA" --quiet
+fi
+
+step "body: scripts/train_body.sh (VQ -> $RUNS/vq/vq, GPT on minilm features -> $RUNS/gpt/gpt)"
+timed env DATA="$DATA" OUT="$RUNS" BUILD=0 SAMPLE=0 CAPTION_FEATURES=minilm \
+    VQ_BUDGET="--minutes $VQ_MINUTES" GPT_BUDGET="--minutes $GPT_MINUTES" bash scripts/train_body.sh
+
+step "controller on the corpus' root paths, minilm features -> $RUNS/controller"
+timed "$PY" -m train.controller --out "$RUNS/controller" --dataset "$DATA" --minutes "$CONTROLLER_MINUTES" \
+    --real-share "$REAL_SHARE" --caption-features minilm --size small --log-every 20 --no-progress
+
+step "minilm component -> $RUNS/minilm"
+[ -d "$RUNS/minilm" ] || timed "$PY" -m convert.minilm "$RUNS/minilm"
+
+step "t2mjax bundle --minilm -> $MODEL"
+timed "$PY" -m t2mjax bundle --vq "$RUNS/vq/vq" --gpt "$RUNS/gpt/gpt" --controller "$RUNS/controller/controller" \
+    --stats "$RUNS/vq/stats" --minilm "$RUNS/minilm" --out "$MODEL" --force
+# The sentence encoder comes from its own package; the 30 MB package limit counts the rest.
+OWN=$(du -sb --exclude=minilm "$MODEL" | cut -f1)
+echo "   $MODEL without minilm/: $OWN bytes (limit $((30 * 1024 * 1024)))"
+
+step "VQ reconstruction on the held-out takes -> $RUNS/vq_recon.json"
+timed "$PY" -m bench.vq_recon --vq "$RUNS/vq/vq" --dataset "$DATA" --out "$RUNS/vq_recon.json"
+
+step "t2mjax eval: the engine on the test split -> $RUNS/eval"
+ONLY=()
+[ -n "$EVAL_CLIPS" ] && ONLY=(--only-clips "$EVAL_CLIPS")
+timed "$PY" -m t2mjax eval --dataset "$DATA" --split test "${ONLY[@]}" --seeds "$EVAL_SEEDS" --systems engine \
+    --bundle "$MODEL" --cleanup --no-plots --out "$RUNS/eval" --quiet
+
+echo "== done in $(((SECONDS - START) / 60)) min $(((SECONDS - START) % 60)) s: $MODEL"
