@@ -9,6 +9,7 @@ import json
 import os
 import pathlib
 import tempfile
+import threading
 
 import numpy as np
 
@@ -20,6 +21,9 @@ INDEX_FILE = "index.json"
 ARRAYS_DIR = "arrays"
 STATS_DIR = "bones_stats"
 SPLITS = ("train", "val", "test")
+# np.load parses the header with ast.literal_eval, which CPython 3.11 breaks under threads (gh-106905,
+# "AST constructor recursion depth mismatch"); grain's reader threads open clips at once.
+_OPEN_LOCK = threading.Lock()
 
 
 def write_json_atomically(path, value):
@@ -71,7 +75,8 @@ class MotionDataset:
         """[T, C] float32, memory-mapped (read-only)."""
         array = self._arrays.get(position)
         if array is None:
-            array = np.load(self.directory / self.clips[position]["array"], mmap_mode="r")
+            with _OPEN_LOCK:
+                array = np.load(self.directory / self.clips[position]["array"], mmap_mode="r")
             self._arrays[position] = array
         return array
 
