@@ -20,6 +20,10 @@ CONTROLLER_MINUTES=${CONTROLLER_MINUTES:-10}
 REAL_SHARE=${REAL_SHARE:-0.75}  # share of controller windows cut from the corpus' real root paths
 EVAL_CLIPS=${EVAL_CLIPS:-}  # ID[,ID] of test clips for `t2mjax eval`; empty: the whole test split
 EVAL_SEEDS=${EVAL_SEEDS:-1}
+# Stages to run; leave one out to take its output as it is (a finished VQ's end-of-run evaluation over every
+# clip takes minutes, and a rerun repeats it). vq_recon repeats that evaluation with the root-aligned figures.
+STAGES=${STAGES:-"vq gpt controller bundle vq_recon eval"}
+has() { [[ " $STAGES " == *" $1 "* ]]; }
 step() { echo "== $* ($(date -u +%H:%M:%S))"; }
 timed() { local start=$SECONDS; "$@"; echo "   ($((SECONDS - start)) s)"; }
 START=$SECONDS
@@ -30,31 +34,42 @@ if [ ! -f "$DATA/index.json" ]; then
     timed "$PY" -m t2mjax data build "$SRC" --mirror --out "$DATA" --quiet
 fi
 
-step "body: scripts/train_body.sh (VQ -> $RUNS/vq/vq, GPT on minilm features -> $RUNS/gpt/gpt)"
-timed env DATA="$DATA" OUT="$RUNS" BUILD=0 SAMPLE=0 CAPTION_FEATURES=minilm \
-    VQ_BUDGET="--minutes $VQ_MINUTES" GPT_BUDGET="--minutes $GPT_MINUTES" bash scripts/train_body.sh
+if has gpt; then
+    TRAIN_VQ=0
+    has vq && TRAIN_VQ=1
+    step "body: scripts/train_body.sh (VQ -> $RUNS/vq/vq, GPT on minilm features -> $RUNS/gpt/gpt)"
+    timed env DATA="$DATA" OUT="$RUNS" BUILD=0 SAMPLE=0 TRAIN_VQ=$TRAIN_VQ CAPTION_FEATURES=minilm \
+        VQ_BUDGET="--minutes $VQ_MINUTES" GPT_BUDGET="--minutes $GPT_MINUTES" bash scripts/train_body.sh
+fi
 
-step "controller on the corpus' root paths, minilm features -> $RUNS/controller"
-timed "$PY" -m train.controller --out "$RUNS/controller" --dataset "$DATA" --minutes "$CONTROLLER_MINUTES" \
-    --real-share "$REAL_SHARE" --caption-features minilm --size small --log-every 20 --no-progress
+if has controller; then
+    step "controller on the corpus' root paths, minilm features -> $RUNS/controller"
+    timed "$PY" -m train.controller --out "$RUNS/controller" --dataset "$DATA" --minutes "$CONTROLLER_MINUTES" \
+        --real-share "$REAL_SHARE" --caption-features minilm --size small --log-every 20 --no-progress
+fi
 
-step "minilm component -> $RUNS/minilm"
-[ -d "$RUNS/minilm" ] || timed "$PY" -m convert.minilm "$RUNS/minilm"
+if has bundle; then
+    step "minilm component -> $RUNS/minilm"
+    [ -d "$RUNS/minilm" ] || timed "$PY" -m convert.minilm "$RUNS/minilm"
+    step "t2mjax bundle --minilm -> $MODEL"
+    timed "$PY" -m t2mjax bundle --vq "$RUNS/vq/vq" --gpt "$RUNS/gpt/gpt" \
+        --controller "$RUNS/controller/controller" --stats "$RUNS/vq/stats" --minilm "$RUNS/minilm" --out "$MODEL" --force
+    # The sentence encoder comes from its own package; the 30 MB package limit counts the rest.
+    OWN=$(du -sb --exclude=minilm "$MODEL" | cut -f1)
+    echo "   $MODEL without minilm/: $OWN bytes (limit $((30 * 1024 * 1024)))"
+fi
 
-step "t2mjax bundle --minilm -> $MODEL"
-timed "$PY" -m t2mjax bundle --vq "$RUNS/vq/vq" --gpt "$RUNS/gpt/gpt" --controller "$RUNS/controller/controller" \
-    --stats "$RUNS/vq/stats" --minilm "$RUNS/minilm" --out "$MODEL" --force
-# The sentence encoder comes from its own package; the 30 MB package limit counts the rest.
-OWN=$(du -sb --exclude=minilm "$MODEL" | cut -f1)
-echo "   $MODEL without minilm/: $OWN bytes (limit $((30 * 1024 * 1024)))"
+if has vq_recon; then
+    step "VQ reconstruction on the held-out takes -> $RUNS/vq_recon.json"
+    timed "$PY" -m bench.vq_recon --vq "$RUNS/vq/vq" --dataset "$DATA" --out "$RUNS/vq_recon.json"
+fi
 
-step "VQ reconstruction on the held-out takes -> $RUNS/vq_recon.json"
-timed "$PY" -m bench.vq_recon --vq "$RUNS/vq/vq" --dataset "$DATA" --out "$RUNS/vq_recon.json"
-
-step "t2mjax eval: the engine on the test split -> $RUNS/eval"
-ONLY=()
-[ -n "$EVAL_CLIPS" ] && ONLY=(--only-clips "$EVAL_CLIPS")
-timed "$PY" -m t2mjax eval --dataset "$DATA" --split test "${ONLY[@]}" --seeds "$EVAL_SEEDS" --systems engine \
-    --bundle "$MODEL" --cleanup --no-plots --out "$RUNS/eval" --quiet
+if has eval; then
+    step "t2mjax eval: the engine on the test split -> $RUNS/eval"
+    ONLY=()
+    [ -n "$EVAL_CLIPS" ] && ONLY=(--only-clips "$EVAL_CLIPS")
+    timed "$PY" -m t2mjax eval --dataset "$DATA" --split test "${ONLY[@]}" --seeds "$EVAL_SEEDS" --systems engine \
+        --bundle "$MODEL" --cleanup --no-plots --out "$RUNS/eval" --quiet
+fi
 
 echo "== done in $(((SECONDS - START) / 60)) min $(((SECONDS - START) % 60)) s: $MODEL"
