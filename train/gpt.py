@@ -30,6 +30,7 @@ DEFAULT_SIZES = dict(embed_dim=192, num_layers=2, n_head=6, fc_rate=4, block_siz
 DEFAULT_OPTIM = dict(lr=GPT_OPTIM.lr, b1=GPT_OPTIM.b1, b2=GPT_OPTIM.b2, weight_decay=GPT_OPTIM.weight_decay,
                      warm_up=GPT_OPTIM.warm_up_iter, decay_steps=GPT_OPTIM.milestones, gamma=GPT_OPTIM.gamma)
 EVAL_REPEATS = 8  # windows drawn per evaluation row in windowed mode
+EVAL_ROWS = 512  # caption rows per evaluated set: the corpus' 31,922 in one batch asked for 137 GB
 INPUT_KEYS = ("ids", "length", "has_end")
 CAPTION_KINDS = ("clip", "seeded", "minilm")  # of t2mjax.caption_features.KINDS; caption classes are the controller's
 
@@ -90,7 +91,7 @@ def train(out_dir, dataset_dir, vq_dir, *, sizes, recipe, optim, budget, caption
     for name, rows in tokens.items():
         built = gpt_data.caption_rows(dataset, rows, cfg.end_id, cfg.pad_id, fpt)
         if built is not None:
-            built = gpt_data.tile(built, repeats)
+            built = gpt_data.tile(gpt_data.spread(built, EVAL_ROWS), repeats)
             sets[name] = {**loop.stack_inputs(built, INPUT_KEYS), "cond": features.batch(built["caption"])}
     eval_key = jax.random.key(seed + 1)  # fixed: the same windows at every evaluation
 

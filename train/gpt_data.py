@@ -81,6 +81,15 @@ def caption_rows(dataset, tokens_by_clip, end_id, pad_id, frames_per_token=4):
             "has_end": np.ones(len(rows), bool), "caption": np.array(texts)}
 
 
+def spread(rows, limit):
+    """At most `limit` rows, evenly spaced over the set (all of them when there are fewer)."""
+    count = len(rows["length"])
+    if count <= limit:
+        return rows
+    keep = np.linspace(0, count - 1, limit).round().astype(int)
+    return {name: value[keep] for name, value in rows.items()}
+
+
 def tile(rows, repeats):
     """Each row `repeats` times (a windowed evaluation then draws that many windows per row)."""
     return {name: np.concatenate([value] * repeats) for name, value in rows.items()}
