@@ -9,6 +9,7 @@ import json
 import os
 import pathlib
 import tempfile
+import threading
 
 import numpy as np
 
@@ -20,6 +21,9 @@ INDEX_FILE = "index.json"
 ARRAYS_DIR = "arrays"
 STATS_DIR = "bones_stats"
 SPLITS = ("train", "val", "test")
+# np.load parses the header with ast.literal_eval, which CPython 3.11 breaks under threads (gh-106905,
+# "AST constructor recursion depth mismatch"); grain's reader threads open clips at once.
+_OPEN_LOCK = threading.Lock()
 
 
 def write_json_atomically(path, value):
@@ -80,7 +84,8 @@ class MotionDataset:
             path = self.directory / clip["array"]
             where = f"{self.directory}: clip {clip['id']!r}: {path}"
             try:
-                array = np.load(path, mmap_mode="r")
+                with _OPEN_LOCK:
+                    array = np.load(path, mmap_mode="r")
             except (OSError, ValueError, EOFError) as error:  # truncated, not an .npy, or pickled
                 reason = "not an .npy array" if "pickle" in str(error) else str(error).strip() or type(error).__name__
                 raise ValueError(f"{where}: cannot be read ({reason}); rebuild the dataset") from None
