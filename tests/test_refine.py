@@ -11,10 +11,10 @@ import pytest
 from jax.test_util import check_grads
 
 from t2mjax import motion, objectives, refine, warp
+from tests.compile_events import counting_compiles
 from tests.skate_cases import load_clips, scaled_path_controls
 
 FRAMES = 60
-BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 
 
 def _placement(bodies, controls, waypoint_frames=(0, 30, 59)):
@@ -149,27 +149,14 @@ def test_degenerate_inputs_give_finite_results(bodies):
         refine.refine(jax.tree_util.tree_map(lambda x: x[:, :1] if x.ndim > 1 else x, single), objectives.DEFAULT)
 
 
-class _CompileEvents:
-    def __init__(self):
-        self.count = 0
-
-    def __call__(self, event, duration_secs, **kwargs):
-        if event == BACKEND_COMPILE_EVENT:
-            self.count += 1
-
-
 def test_steps_and_weights_compile_nothing_new(placement, refined):
     heavier = objectives.with_weights(objectives.DEFAULT, {"foot_skate": 10.0, "waypoint_error": 1.0})
     moved = placement.replace(P=placement.P + 0.1)  # other values, the same shapes
-    listener = _CompileEvents()
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with counting_compiles() as compiles:
         for steps, chosen in ((5, objectives.DEFAULT), (200, heavier), (0, heavier)):
             for inputs in (placement, moved):
                 jax.block_until_ready(refine.refine(inputs, chosen, steps=steps).after)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    assert listener.count == 0
+    assert compiles.count == 0
 
 
 def test_bad_requests_name_the_field(placement):

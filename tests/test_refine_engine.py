@@ -14,9 +14,9 @@ import pytest
 from t2mjax import constraints, metrics, objectives, outputs
 from t2mjax.engine import Engine
 from tests.cli_helpers import run_main
+from tests.compile_events import counting_compiles
 from tests.conftest import REPO
 
-BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
 CAPTIONS = ["a person walks", "a person jogs"]
 PATHS = ["0,0,0;63,1,1", "0,0,0;40,2,0"]
 
@@ -95,29 +95,16 @@ def test_clips_refine_cannot_rerun_are_refused(engine, clips, tmp_path):
         engine.refine(clips, weights={"skate": 1.0})
 
 
-class _CompileEvents:
-    def __init__(self):
-        self.count = 0
-
-    def __call__(self, event, duration_secs, **kwargs):
-        if event == BACKEND_COMPILE_EVENT:
-            self.count += 1
-
-
 def test_other_clips_steps_and_weights_in_the_same_buckets_compile_nothing(engine, clips):
     engine.refine(clips, steps=5)  # warm: the 64-frame bucket, two rows
     others = engine.generate(["a person runs", "a person waves"], [constraints.parse_waypoints("0,0,0;30,0.5,1"),
                                                                   constraints.parse_waypoints("0,0,0;59,-1,2")],
                              [31, 60], jax.random.key(1), cleanup=False)
     signatures = engine.compile_count
-    listener = _CompileEvents()
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    try:
+    with counting_compiles() as compiles:
         engine.refine(others, steps=12, weights={"foot_skate": 9.0})
         engine.refine(clips, steps=40, cleanup=True)
-    finally:
-        jax.monitoring.unregister_event_duration_listener(listener)
-    assert listener.count == 0 and engine.compile_count == signatures
+    assert compiles.count == 0 and engine.compile_count == signatures
 
 
 def test_the_command_line(tiny_bundle, tmp_path, capsys):
