@@ -17,7 +17,10 @@ import sys
 import jax
 import numpy as np
 
-from t2mjax import assemble, captions, components, gpt, skeleton, vq
+from t2mjax.persistence import assemble, components
+from t2mjax.text import captions
+from t2mjax import gpt, vq
+from t2mjax.geometry import skeleton
 from train import vq_eval
 
 

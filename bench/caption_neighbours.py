@@ -6,7 +6,7 @@ query is encoded, and its nearest corpus captions by cosine similarity are liste
 The corpus captions are t2mjax.data.label_captions' (every Bandai-Namco-2 content x style pair, 11 paraphrases
 each). A query names the content (and, where it implies one, the style) a reader would expect; the summary
 counts the queries whose nearest caption has that content / style. For comparison, the nearest caption by the
-default model's rule (t2mjax.text_table: IDF-weighted token overlap) is listed too.
+default model's rule (t2mjax.text.text_table: IDF-weighted token overlap) is listed too.
 """
 
 import argparse
@@ -15,8 +15,8 @@ import sys
 import numpy as np
 
 from convert import minilm as convert_minilm
-from t2mjax import minilm, text_table
-from t2mjax.captions import SentenceEncoder
+from t2mjax.text import minilm, text_table
+from t2mjax.text.captions import SentenceEncoder
 from t2mjax.data import label_captions
 
 # (query, expected content, expected style or None): paraphrases that share few words with the templates.
@@ -93,10 +93,10 @@ def markdown(rows, count):
         f"`.venv/bin/python -m bench.caption_neighbours` (weights sha256 "
         f"{convert_minilm.KNOWN_SHA256[convert_minilm.WEIGHTS][:12]}...). "
         f"Corpus: the {count} unique captions of `t2mjax.data.label_captions.caption_table()` (10 contents x 7 "
-        "styles of Bandai-Namco-2, 11 template paraphrases each). Each query is encoded with t2mjax.minilm and its "
+        "styles of Bandai-Namco-2, 11 template paraphrases each). Each query is encoded with t2mjax.text.minilm and its "
         f"{NEIGHBOURS} nearest corpus captions by cosine similarity are listed with their content / style labels. "
         "Expected labels are the reader's (a style only where the query implies one). The last column is the "
-        "nearest caption by the default model's rule (t2mjax.text_table, IDF-weighted token overlap) on the same "
+        "nearest caption by the default model's rule (t2mjax.text.text_table, IDF-weighted token overlap) on the same "
         "corpus, for comparison.",
         "",
     ]

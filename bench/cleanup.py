@@ -1,11 +1,11 @@
 """Benchmark (not a test): the foot-contact cleanup's cost per 200-frame clip, and its before/after figures.
 
-Cost: jitted t2mjax.cleanup.cleanup on a skating 200-frame clip (05_root_path on its own path scaled 1.5x,
+Cost: jitted t2mjax.geometry.cleanup.cleanup on a skating 200-frame clip (05_root_path on its own path scaled 1.5x,
 facing not following the body), batch 1 and 256, median ms per call after a warm-up (compile printed apart).
 Figures: the 8 shared clips at full length (encoded: the identity case) and their recompositions onto their own
 paths scaled 1.5x and 2x, facing following the body or not (tests/skate_cases.py), before and after the
 cleanup: foot skate from predicted contacts (Kimodo "Skate"), skate ratio, contact consistency, pelvis ground
-path change, pelvis height change, bone-length change; t2mjax.metrics over each clip's valid frames.
+path change, pelvis height change, bone-length change; t2mjax.geometry.metrics over each clip's valid frames.
 Writes a markdown table to --out (default bench/results/cleanup.md).
 
     .venv/bin/python -m bench.cleanup [--batches 1 256] [--repeats 20] [--pin mean] [--out bench/results/cleanup.md]
@@ -24,7 +24,8 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 from bench.timing import measure
-from t2mjax import cleanup, metrics, motion, skeleton, warp
+from t2mjax.geometry import cleanup, metrics, motion, skeleton
+from t2mjax import warp
 from tests.skate_cases import FACINGS, FACTORS, bone_lengths, load_clips, scaled_path_controls, skating_cases
 
 SHARED = pathlib.Path(os.environ.get("T2MJAX_SHARED", REPO.parent / "shared"))
@@ -135,7 +136,7 @@ def write_markdown(path, command, timing, results_by_pin, pin):
     truth = [r for r in results if r["case"].startswith("shared")]
     truth_skate = np.mean([r["before"]["skate"] for r in truth])
     lines = [
-        "# Foot-contact cleanup (t2mjax.cleanup): cost and before/after figures", "",
+        "# Foot-contact cleanup (t2mjax.geometry.cleanup): cost and before/after figures", "",
         f"Command: `{command}`", "",
         f"jax {jax.__version__} on {jax.devices()[0].platform}, {os.cpu_count()} CPU cores (shared with other jobs; "
         f"load average {os.getloadavg()[0]:.1f} at the end of the run). Pin: span {pin} unless said otherwise.", "",

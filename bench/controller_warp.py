@@ -15,7 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import caption_features, motion, warp
+from t2mjax.text import caption_features
+from t2mjax.geometry import motion
+from t2mjax import warp
 from t2mjax.data import store
 from t2mjax.evaluation import batches, runner, systems
 from t2mjax.evaluation import cases as cases_io

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-from t2mjax import motion
+from t2mjax.geometry import motion
 from t2mjax.data import build, encode, mirror
 from tests.conftest import CLIP_NAMES, EXAMPLES
 

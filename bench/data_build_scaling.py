@@ -1,7 +1,7 @@
 """`t2mjax data build` cost against clip length: one SOMA-30 BVH of 1k, 10k and 50k frames per build.
 
 Each clip is a shared Kimodo clip tiled end to end (each repeat moved on by the previous repeat's pelvis
-travel), written with t2mjax.bvh.write_bvh in cm with a caption sidecar. Per length: a fresh build (reading
+travel), written with t2mjax.files.bvh.write_bvh in cm with a caption sidecar. Per length: a fresh build (reading
 the BVH, encoding, writing; the encoder compiles its padded shape) and a second fresh build into another
 folder in the same process (compiled already), with the BVH read timed on its own. Linear cost means
 frames/s roughly the same at every length.
@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from t2mjax import bvh
+from t2mjax.files import bvh
 from t2mjax.data import build
 from t2mjax.data.readers import bvh as bvh_reader
 from tests.conftest import EXAMPLES

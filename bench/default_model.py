@@ -23,9 +23,10 @@ import time
 import jax
 import numpy as np
 
-from t2mjax import constraints, default_model, motion, skeleton
+from t2mjax.geometry import constraints, motion, skeleton
+from t2mjax.persistence import default_model
 from t2mjax.data import store
-from t2mjax.engine import Engine
+from t2mjax.runtime.engine import Engine
 from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import scoring
 

@@ -2,8 +2,8 @@
 wall time of the whole command, written into bench/results/.
 
     nice /usr/bin/time -v .venv/bin/python -m t2mjax eval --dataset runs/corpus-bandai --split test --per-cell 1 \
-        --seeds 1 --systems gt,recompose-gt,controller,naive,engine --controller t2mjax/models/t2mjax-small/controller \
-        --bundle t2mjax/models/t2mjax-small --cleanup --body-evaluator --gifs 4 --out runs/eval_captured --quiet \
+        --seeds 1 --systems gt,recompose-gt,controller,naive,engine --controller t2mjax/weights/t2mjax-small/controller \
+        --bundle t2mjax/weights/t2mjax-small --cleanup --body-evaluator --gifs 4 --out runs/eval_captured --quiet \
         2> runs/eval_captured.time
     .venv/bin/python -m bench.eval_captured --run runs/eval_captured --time runs/eval_captured.time
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from bench.timing import measure
 from t2mjax import gpt
-from t2mjax.sampling import SamplerOptions
+from t2mjax.nn.sampling import SamplerOptions
 
 TOKENS = 50
 

@@ -33,7 +33,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _ftfy_fallback():
-    """The GPU image lacks ftfy, which t2mjax.tokenizer imports; the benchmark's captions are plain ASCII,
+    """The GPU image lacks ftfy, which t2mjax.text.tokenizer imports; the benchmark's captions are plain ASCII,
     for which ftfy.fix_text is the identity, so a stand-in that returns its input changes no token."""
     try:
         import ftfy  # noqa: F401
@@ -104,7 +104,7 @@ def _export_check(workdir, out_path):
 
     from bench.controller_rollout import sparse_inputs
     from bench.run import prepare, waypoint_lists
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
     from t2mjax.export import onnx_graphs, request, stablehlo
 
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731

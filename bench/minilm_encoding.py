@@ -8,7 +8,7 @@ from a fixed vocabulary (seeded). Each timed call starts from caption strings an
 on the host, tokenisation included:
 - jax_batched: SentenceTokenizer + minilm.encode_text on the whole batch (padded to a power of two and a length
   bucket), jitted, compiled before timing;
-- jax_engine: a fresh t2mjax.captions.SentenceEncoder (no cache hits) encoding the batch the engine's way, one
+- jax_engine: a fresh t2mjax.text.captions.SentenceEncoder (no cache hits) encoding the batch the engine's way, one
   caption per call in its own length bucket (what makes a caption's feature independent of its batch mates);
 - torch: the reference's tokenizer + BertModel + mean pooling + L2 norm under no_grad.
 The three run in alternation (bench.timing.measure_interleaved), so a shared machine's drift hits them alike.
@@ -32,8 +32,8 @@ import torch  # noqa: E402
 
 from bench.timing import machine, measure_interleaved  # noqa: E402
 from convert import minilm as convert_minilm  # noqa: E402
-from t2mjax import minilm  # noqa: E402
-from t2mjax.captions import SentenceEncoder  # noqa: E402
+from t2mjax.text import minilm  # noqa: E402
+from t2mjax.text.captions import SentenceEncoder  # noqa: E402
 from tests.reference import minilm as reference  # noqa: E402
 
 SUBJECTS = ("a person", "someone", "an old man", "a young woman", "the dancer", "a tired soldier", "a child")

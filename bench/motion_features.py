@@ -8,7 +8,7 @@ import pathlib
 import jax
 import numpy as np
 
-from t2mjax import kinematics, motion, skeleton
+from t2mjax.geometry import kinematics, motion, skeleton
 
 EXAMPLES = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "kimodo-soma30-examples"
 

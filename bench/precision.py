@@ -74,7 +74,8 @@ def fidelity(engine, mode, sequences=8, tokens=50):
     """Next-token KL(fp32 || mode) over teacher-forced positions, greedy agreement over `tokens` tokens and the
     controller's path difference (cm) on bench/run.py's sparse waypoints, for one rounded mode."""
     from bench.controller_rollout import sparse_inputs
-    from t2mjax import controller, gpt, sampling
+    from t2mjax import controller, gpt
+    from t2mjax.nn import sampling
 
     cfg = engine.configs["gpt"]
     base, low = engine.weights.gpt, rounded(engine.weights.gpt, mode)
@@ -105,7 +106,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     from bench.run import prepare
     from t2mjax import gpt
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
 
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     _, bundle_dir = prepare(args.workdir, log)

@@ -21,7 +21,8 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 from bench.timing import measure
-from t2mjax import motion, warp
+from t2mjax.geometry import motion
+from t2mjax import warp
 from tests.reference.recompose_np import recompose_reference
 
 SHARED = pathlib.Path(os.environ.get("T2MJAX_SHARED", REPO.parent / "shared"))

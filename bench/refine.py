@@ -1,7 +1,7 @@
-"""Benchmark (not a test): the cost of refinement through the recompose (t2mjax.refine) per 200-frame clip.
+"""Benchmark (not a test): the cost of refinement through the recompose (t2mjax.runtime.refine) per 200-frame clip.
 
 The clip: 05_root_path on its own path scaled 1.5x, facing not following the body (tests/skate_cases.py, the
-cleanup benchmark's clip), with waypoints on frames 0, 100 and 199 of that path. Jitted t2mjax.refine.refine
+cleanup benchmark's clip), with waypoints on frames 0, 100 and 199 of that path. Jitted t2mjax.runtime.refine.refine
 with the default objectives, at each batch size and step count: median ms per call after a warm-up, ms per
 clip, and the XLA compilations each call made (the step count and the weights are traced, so only a new batch
 size compiles). Writes a markdown table to --out (default bench/results/refine_cost.md).
@@ -20,7 +20,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from bench.timing import measure
-from t2mjax import motion, objectives, refine, warp
+from t2mjax.geometry import motion
+from t2mjax.runtime import objectives, refine
+from t2mjax import warp
 from tests.skate_cases import load_clips, scaled_path_controls
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -6,7 +6,7 @@ path-following benchmark, from the records of `t2mjax eval --refine-steps` (benc
     .venv/bin/python -m bench.refine_eval runs/eval_refine [--out bench/results/refine_eval.md]
 
 Every column is a mean over the cases; definitions in docs/EVALUATION.md ("skate by height": the mean toe
-speed while the toe is below 5 cm, t2mjax.metrics.foot_skate_from_height, measured from the joints).
+speed while the toe is below 5 cm, t2mjax.geometry.metrics.foot_skate_from_height, measured from the joints).
 """
 
 import argparse
@@ -76,7 +76,7 @@ def main(argv=None):
     lines = ["# Refinement on the path-following benchmark (bench/refine_eval.py)", "", command, "",
              f"Table: `.venv/bin/python -m bench.refine_eval {args.eval_dir}`", "", *context, "",
              "Means over the cases. skate by height: mean toe speed while the toe is below 5 cm, from the joints "
-             "(t2mjax.metrics.foot_skate_from_height); skate (contacts): mean foot-joint speed where the model "
+             "(t2mjax.geometry.metrics.foot_skate_from_height); skate (contacts): mean foot-joint speed where the model "
              "predicts contact (Kimodo's Skate). The evaluator's content/style accuracy is not part of "
              "`t2mjax eval` (no evaluator in this project yet), so it is not in the table.", "",
              *table(summary), "", "## Refinement against the foot cleanup alone", "", *head_to_head(summary), "",

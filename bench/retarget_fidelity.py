@@ -5,7 +5,7 @@ Fidelity (per mapped bone): angle between the retarget's and the source's bone d
 frames; the 369 heading (from the hip joints) of retarget vs source; which hand moves in one-hand gestures.
 Plausibility, per content: bone lengths vs SOMA-30's, pelvis height, planted-toe height (toe speed below the
 contact rule's 0.15 m/s), foot skate from height (mean toe speed while the toe is below 5 cm, as Kimodo's
-FootSkateFromHeight; t2mjax.metrics.foot_skate_from_height), travel speed (pelvis ground path sampled every
+FootSkateFromHeight; t2mjax.geometry.metrics.foot_skate_from_height), travel speed (pelvis ground path sampled every
 0.5 s, over the duration), turn (heading change, first to last frame; positive = to the left).
 
     .venv/bin/python -m bench.retarget_fidelity [--source DIR] [--out bench/results/retarget_fidelity]
@@ -25,7 +25,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from t2mjax import angles, bvh, metrics, motion, skeleton
+from t2mjax.geometry import angles, metrics, motion, skeleton
+from t2mjax.files import bvh
 from t2mjax.data.retarget import fidelity, skeleton_map, transfer
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

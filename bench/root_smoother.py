@@ -1,4 +1,4 @@
-"""How close t2mjax.smoothing is to Kimodo's root smoother schedule, on the 8 shared clips.
+"""How close t2mjax.geometry.smoothing is to Kimodo's root smoother schedule, on the 8 shared clips.
 
 Prints, per clip and over all frames: float32 t2mjax (one clip per call, and in padded batches) against the
 schedule run in float64 numpy (tests/test_smoothing.py, written from docs/SMOOTHING.md); the distance of the
@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-from t2mjax import smoothing
+from t2mjax.geometry import smoothing
 from tests.conftest import EXAMPLES
 from tests.test_smoothing import kimodo_schedule_float64
 
@@ -36,7 +36,7 @@ def previous_smoother(pelvis):
 
 
 def padded_batches(pelvis_by_name):
-    """t2mjax.smoothing.smooth_root_xz_padded on the clips grouped by level strides, padded to 2^(k+1)."""
+    """t2mjax.geometry.smoothing.smooth_root_xz_padded on the clips grouped by level strides, padded to 2^(k+1)."""
     groups = {}
     for name, pelvis in pelvis_by_name.items():
         groups.setdefault(smoothing.level_strides(len(pelvis)), []).append(name)

@@ -55,10 +55,14 @@ import torch  # noqa: E402
 from bench.controller_rollout import sparse_inputs  # noqa: E402
 from bench.timing import PeakRSS, machine, measure, measure_interleaved  # noqa: E402
 from bench.torch_pipeline import TorchPipeline  # noqa: E402
-from t2mjax import buckets, clip, constraints, gpt, pipeline, requests, tokenizer, vq, warp  # noqa: E402
+from t2mjax.core import buckets  # noqa: E402
+from t2mjax.text import clip, tokenizer
+from t2mjax.geometry import constraints
+from t2mjax import gpt, vq, warp
+from t2mjax.runtime import pipeline, requests
 from t2mjax import controller as ctrl  # noqa: E402
-from t2mjax.engine import Engine  # noqa: E402
-from t2mjax.sampling import SamplerOptions  # noqa: E402
+from t2mjax.runtime.engine import Engine  # noqa: E402
+from t2mjax.nn.sampling import SamplerOptions  # noqa: E402
 
 T = 200
 TOKENS = T // 4

@@ -105,7 +105,7 @@ def main(argv=None):
     from bench.controller_rollout import sparse_inputs
     from bench.run import prepare, waypoint_lists
     from bench.timing import machine
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
 
     _, bundle_dir = prepare(args.workdir, log)
     engine = Engine.load(bundle_dir)

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from convert.torch_io import load_state_dict
-from t2mjax import tokenizer
+from t2mjax.text import tokenizer
 from tests import synthetic_assets
 from tests.reference import gpt as reference_gpt
 from tests.reference.controller import ReferenceController

@@ -24,7 +24,8 @@ import torch
 
 from bench.timing import measure
 from convert.vq import convert_state_dict
-from t2mjax import buckets, vq
+from t2mjax.core import buckets
+from t2mjax import vq
 from tests.reference.vq import ReferenceVQVAE
 
 

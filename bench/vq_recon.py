@@ -18,7 +18,8 @@ import sys
 import jax
 import numpy as np
 
-from t2mjax import assemble, components, vq
+from t2mjax.persistence import assemble, components
+from t2mjax import vq
 from t2mjax.data import store
 from train import vq_clip_eval, vq_eval
 

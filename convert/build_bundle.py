@@ -9,7 +9,7 @@ and --clip names a CLIP text tower (OpenAI ViT-B-32.pt, or a transformers folder
 1. the three .pth files must have the published md5s (convert/torch_io.KNOWN_MD5); a mismatch is an error
    unless verify_md5=False (--no-md5-check), e.g. for the synthetic assets of tests/synthetic_assets.py;
 2. the four converters' state-dict functions build each component's variables (the bundle is written once, by
-   t2mjax.bundle.save_bundle, which checks the components against each other, reloads and compares);
+   t2mjax.persistence.bundle.save_bundle, which checks the components against each other, reloads and compares);
 3. the stats are read and validated, the root mode is read off Std.npy (motion.detect_root_mode) and logged.
 The controller's max_frames (the engine's longest clip) is not in its weights: CONTROLLER_FIELDS sets it to
 600, the model card's "Max frames (20-600)".
@@ -26,8 +26,9 @@ from convert import controller as convert_controller
 from convert import gpt as convert_gpt
 from convert import vq as convert_vq
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum, verify_md5
-from t2mjax import bundle, motion
-from t2mjax.angles import FACE_SIGN
+from t2mjax.persistence import bundle
+from t2mjax.geometry import motion
+from t2mjax.geometry.angles import FACE_SIGN
 
 CONTROLLER_FILE = "ctrl_head_v18/ctrl_best.pth"
 GPT_FILE = "GPT_t2m_window_walkjog_v1/net_last.pth"
@@ -68,7 +69,7 @@ def build_bundle(assets, clip, out, force=False, verify_md5=True, gpt_heads=None
                  trusted=False):
     """Convert the published layout under `assets` plus the CLIP checkpoint `clip` into the bundle `out`.
 
-    Returns the loaded t2mjax.bundle.Bundle. Raises FileNotFoundError for a missing file, ValueError for an
+    Returns the loaded t2mjax.persistence.bundle.Bundle. Raises FileNotFoundError for a missing file, ValueError for an
     md5 mismatch (verify_md5=True), a key layout the converters do not know, or inconsistent components,
     FileExistsError when `out` exists and force is False. trusted=True loads the .pth files with
     weights_only=False (only for files the user trusts: torch_io.load_checkpoint).

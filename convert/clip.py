@@ -1,4 +1,4 @@
-"""CLIP text tower checkpoints -> an orbax tree of t2mjax.clip parameters.
+"""CLIP text tower checkpoints -> an orbax tree of t2mjax.text.clip parameters.
 
 Two layouts are read, both found by their keys:
 - OpenAI (`ViT-B-32.pt`, a TorchScript archive, or a plain state dict of `clip.model.CLIP`): `token_embedding`,
@@ -15,7 +15,7 @@ directory's config.json, else `width // 64` (the rule of OpenAI's `build_model`;
 
     python -m convert.clip IN OUT_DIR [--force] [--heads H]
 
-OUT_DIR is a component directory (t2mjax.components; the source file's name, layout and md5 in its meta).
+OUT_DIR is a component directory (t2mjax.persistence.components; the source file's name, layout and md5 in its meta).
 """
 
 import argparse
@@ -30,8 +30,8 @@ import numpy as np
 
 from convert.table import KeyConsumer
 from convert.torch_io import load_state_dict, md5sum
-from t2mjax import checkpoint, components
-from t2mjax.clip import CLIPTextConfig
+from t2mjax.persistence import checkpoint, components
+from t2mjax.text.clip import CLIPTextConfig
 
 # OpenAI publishes sha256s (in the download URL that clip.load checks), not md5s.
 KNOWN_SHA256 = {"ViT-B-32.pt": "40d365715913c9da98579312b702a82c18be219cc2a73407c4526f58eba950af"}

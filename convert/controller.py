@@ -2,7 +2,7 @@
 
     python -m convert.controller IN.pth OUT_DIR [--force] [--wrapper-key KEY] [--set FIELD=VALUE ...]
 
-OUT_DIR is a component directory (t2mjax.components; the source file name and md5 in its meta). Sizes are inferred from the tensor shapes; the fields a state dict cannot carry
+OUT_DIR is a component directory (t2mjax.persistence.components; the source file name and md5 in its meta). Sizes are inferred from the tensor shapes; the fields a state dict cannot carry
 (max_frames, max_waypoints, fps, the scales) are the ControllerConfig defaults unless given with --set.
 
 The published `ctrl_head_v18/ctrl_best.pth` has an unpublished layout. t2mjax defines its own controller and
@@ -19,7 +19,7 @@ import numpy as np
 
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
-from t2mjax import checkpoint, components
+from t2mjax.persistence import checkpoint, components
 from t2mjax import controller as ctrl
 
 PUBLISHED_NAME = "ctrl_head_v18/ctrl_best.pth"

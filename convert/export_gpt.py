@@ -16,7 +16,8 @@ import sys
 import numpy as np
 
 from convert.export_table import StateDictWriter, save_pth, split_dense
-from t2mjax import checkpoint, gpt
+from t2mjax.persistence import checkpoint
+from t2mjax import gpt
 
 WRAPPER_KEY = "trans"
 POS_EMBEDDING = "trans_base.pos_embedding.weight"
@@ -69,7 +70,7 @@ def save(path, variables, cfg, pos_embedding=None, force=False):
 
 def main(argv=None):
     from convert.torch_io import load_state_dict
-    from t2mjax import components
+    from t2mjax.persistence import components
 
     parser = argparse.ArgumentParser(prog="python -m convert.export_gpt", description=__doc__.split("\n\n")[0])
     parser.add_argument("component", help="a GPT component directory (component.json + params/)")

@@ -12,7 +12,8 @@ import argparse
 import sys
 
 from convert.export_table import StateDictWriter, save_pth
-from t2mjax import checkpoint, vq
+from t2mjax.persistence import checkpoint
+from t2mjax import vq
 
 WRAPPER_KEY = "net"
 PREFIX = "vqvae."
@@ -55,7 +56,7 @@ def save(path, variables, cfg, force=False):
 
 
 def main(argv=None):
-    from t2mjax import components
+    from t2mjax.persistence import components
 
     parser = argparse.ArgumentParser(prog="python -m convert.export_vq", description=__doc__.split("\n\n")[0])
     parser.add_argument("component", help="a VQ component directory (component.json + params/)")

@@ -12,7 +12,7 @@ other unknown or missing key fails the conversion.
 
     python -m convert.gpt IN.pth OUT_DIR --heads 8 [--config gpt.json] [--force]
 
-writes the component directory OUT_DIR (t2mjax.components; the conversion report in its meta).
+writes the component directory OUT_DIR (t2mjax.persistence.components; the conversion report in its meta).
 """
 
 import argparse
@@ -25,7 +25,8 @@ import numpy as np
 
 from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
-from t2mjax import checkpoint, components, gpt
+from t2mjax.persistence import checkpoint, components
+from t2mjax import gpt
 
 DEFAULT_HEADS = 8  # the published body GPT's model card: "4 layers / 512 d / 8 heads"
 SINUSOID_ATOL = 1e-5

@@ -2,7 +2,7 @@
 
 import os
 
-from t2mjax.checkpoint import file_hash
+from t2mjax.persistence.checkpoint import file_hash
 
 # md5s of the published files (SYSTEM.md, model card), by the file's path relative to the assets directory.
 KNOWN_MD5 = {

@@ -5,8 +5,8 @@
 Accepts `{'net': state_dict}` (how train_vq.py saves), a bare state dict, keys with or without `vqvae.`
 (HumanVQVAE around VQVAE_251) and `module.` (DataParallel). Sizes come from the tensors' shapes
 (VQConfig.from_state_dict); every key is consumed by the table below or the conversion fails listing missing and
-unexpected keys. OUT_DIR is a component directory (t2mjax.components; the source file's name and md5 in its meta),
-read back without torch by t2mjax.components.load.
+unexpected keys. OUT_DIR is a component directory (t2mjax.persistence.components; the source file's name and md5 in its meta),
+read back without torch by t2mjax.persistence.components.load.
 
 md5: a file named `vqvae.pth` must be the published one (KNOWN_MD5) unless --no-md5-check; any other
 name is converted as is, its md5 recorded, and reported as the published file when it happens to match.
@@ -23,7 +23,8 @@ import numpy as np
 
 from convert import torch_io
 from convert.table import KeyConsumer
-from t2mjax import checkpoint, components, vq
+from t2mjax.persistence import checkpoint, components
+from t2mjax import vq
 
 PUBLISHED_NAME = "vqvae.pth"
 WRAPPER_KEY = "net"

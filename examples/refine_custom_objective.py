@@ -3,7 +3,7 @@ keep every joint out of a circle on the floor that the path walks through, besid
 
     python examples/refine_custom_objective.py [--bundle BUNDLE] [--frames 120] [--steps 100]
 
-An objective is any jnp function of a t2mjax.objectives.Refined batch (joints [B, T, J, 3], features, the
+An objective is any jnp function of a t2mjax.runtime.objectives.Refined batch (joints [B, T, J, 3], features, the
 refined path, timing and yaw, valid_frames) returning one value per clip. Define it at module level: the
 refinement compiles once per set of objective functions. Prints every objective before -> after.
 """
@@ -13,9 +13,11 @@ import argparse
 import jax
 import jax.numpy as jnp
 
-from t2mjax import constraints, default_model, objectives, refine, skeleton
-from t2mjax.engine import Engine
-from t2mjax.numerics import masked_mean, safe_norm
+from t2mjax.geometry import constraints, skeleton
+from t2mjax.persistence import default_model
+from t2mjax.runtime import objectives, refine
+from t2mjax.runtime.engine import Engine
+from t2mjax.core.numerics import masked_mean, safe_norm
 
 RIGHT_HAND = skeleton.JOINT_INDEX["RightHand"]
 HAND_HEIGHT = 1.3  # m: about shoulder height, a hand raised to wave

@@ -1,6 +1,6 @@
 """Rewrite the "## Files" table of a bundle's CARD.md from the files on disk (path and bytes, then the total).
 
-    .venv/bin/python scripts/card_files.py t2mjax/models/t2mjax-small
+    .venv/bin/python scripts/card_files.py t2mjax/weights/t2mjax-small
 
 The table sits between the markers FILES_BEGIN and FILES_END; tests/test_default_model.py checks that it lists
 exactly the bundle's files with their sizes.

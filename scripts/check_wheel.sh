@@ -22,8 +22,8 @@ WHEEL=$(ls "$WORK"/dist/t2mjax-*.whl)
 "$PY" - "$WHEEL" <<'EOF'
 import sys, zipfile
 names = zipfile.ZipFile(sys.argv[1]).namelist()
-model = [n for n in names if n.startswith("t2mjax/models/t2mjax-small/")]
-assert "t2mjax/models/t2mjax-small/manifest.json" in model and "t2mjax/models/t2mjax-small/CARD.md" in model, model
+model = [n for n in names if n.startswith("t2mjax/weights/t2mjax-small/")]
+assert "t2mjax/weights/t2mjax-small/manifest.json" in model and "t2mjax/weights/t2mjax-small/CARD.md" in model, model
 assert not [n for n in names if n.startswith("tests/")], "the wheel holds tests/"
 print(f"   {len(names)} files, {len(model)} of them the default model")
 EOF

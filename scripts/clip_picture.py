@@ -22,7 +22,7 @@ def draw(joints_TJ3, path_T2, waypoints_K3, title, out, every=25, size=(8.0, 4.5
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from t2mjax import skeleton
+    from t2mjax.geometry import skeleton
 
     parents = np.array(skeleton.PARENTS)
     children = np.flatnonzero(parents >= 0)

@@ -18,7 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from t2mjax import bvh, motion, skeleton  # noqa: E402
+from t2mjax.files import bvh  # noqa: E402
+from t2mjax.geometry import motion, skeleton
 from t2mjax.data.retarget import skeleton_map, transfer  # noqa: E402
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Retrains the shipped controller (t2mjax/models/controller/controller; card: t2mjax/models/controller/CARD.md):
+# Retrains the shipped controller (t2mjax/weights/controller/controller; card: t2mjax/weights/controller/CARD.md):
 #   dataset (the 8 shared clips, mirrored; reused when $DATA exists) -> python -m train.controller (small
 #   size, class caption features, pursuit prior, half real windows, held-out clips 02 and 06)
 #   -> `t2mjax eval` of the controller system on the held-out clips -> the component copied into the package.
@@ -11,7 +11,7 @@ PY=.venv/bin/python
 CLIPS=${CLIPS:-../shared/data/kimodo-soma30-examples}
 DATA=${DATA:-runs/data/shared}
 RUN=${RUN:-runs/controller/shipped}
-TARGET=${TARGET:-t2mjax/models/controller/controller}
+TARGET=${TARGET:-t2mjax/weights/controller/controller}
 HELD_OUT=02_multi_text_prompt,06_root_waypoints
 
 if [ ! -f "$DATA/index.json" ]; then

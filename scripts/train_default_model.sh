@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
 # Retrains the packaged default model t2mjax-small from the shared clips and refreshes its card's figures:
 #   scripts/train_body.sh (dataset with mirroring, VQ-VAE, then the body GPT on seeded caption features)
-#   -> controller (the shipped one, t2mjax/models/controller, unless RETRAIN_CONTROLLER=1)
-#   -> text table of the GPT's training captions -> `t2mjax bundle` into t2mjax/models/t2mjax-small
+#   -> controller (the shipped one, t2mjax/weights/controller, unless RETRAIN_CONTROLLER=1)
+#   -> text table of the GPT's training captions -> `t2mjax bundle` into t2mjax/weights/t2mjax-small
 #   -> `t2mjax eval` (engine system, 160 cases) -> bench/default_model.py (the card's must-show figures).
 # At most 45 minutes on the project's 2-core CPU. The card's prose (CARD.md) is kept; its files table is
 # rewritten (scripts/card_files.py); the figures land in bench/results/default_model.{md,json} and
@@ -13,8 +13,8 @@ PY=.venv/bin/python
 DATA=${DATA:-runs/data/shared}
 BODY=${BODY:-runs/body}
 RUNS=${RUNS:-runs/default_model}
-MODEL=${MODEL:-t2mjax/models/t2mjax-small}
-CONTROLLER=${CONTROLLER:-t2mjax/models/controller/controller}
+MODEL=${MODEL:-t2mjax/weights/t2mjax-small}
+CONTROLLER=${CONTROLLER:-t2mjax/weights/controller/controller}
 FIGURES=${FIGURES:-bench/results/default_model}  # bench/default_model.py writes FIGURES.md and FIGURES.json
 mkdir -p "$RUNS"
 step() { echo "== $* ($(date -u +%H:%M:%S))"; }

@@ -11,7 +11,7 @@ import os
 import pathlib
 import sys
 
-from t2mjax import argtypes
+from t2mjax.core import argtypes
 
 HUB_REPO_ID = "mpilligua/car-t2m-decoupled-v18"
 # What the published repository holds (model card, "Checkpoints"); CLIP is not in it.
@@ -36,7 +36,7 @@ class CommandUnavailable(RuntimeError):
 
 
 def _waypoints_type(text):
-    from t2mjax import constraints  # numpy only; the parser and its rules live there
+    from t2mjax.geometry import constraints  # numpy only; the parser and its rules live there
 
     try:
         return constraints.parse_waypoints(text)
@@ -47,7 +47,7 @@ def _waypoints_type(text):
 def parse_job(job, index, default_frames=DEFAULT_FRAMES):
     """One job object -> {"caption", "waypoints" (a ConstraintList checked against frames), "frames", "seed",
     "name"}; raises ValueError naming the field and the rule."""
-    from t2mjax import constraints
+    from t2mjax.geometry import constraints
 
     if not isinstance(job, dict):
         raise ValueError("each line must be a JSON object")
@@ -74,7 +74,7 @@ def parse_job(job, index, default_frames=DEFAULT_FRAMES):
     name = job.get("name", f"job{index:05d}")
     if not isinstance(name, str) or not name or os.sep in name or name.startswith(".") or name != name.strip():
         raise ValueError(f"name must be a plain file name, got {name!r}")
-    from t2mjax import staged_files  # os only
+    from t2mjax.core import staged_files  # os only
 
     staged_files.check_stem(name, "name")
     return {"caption": caption, "waypoints": waypoints, "frames": frames, "seed": seed, "name": name}
@@ -191,7 +191,7 @@ def run_setup(args):
 
 
 def run_generate(args):
-    generate = _library_function("t2mjax.outputs", "generate_to_files", "generate")
+    generate = _library_function("t2mjax.runtime.outputs", "generate_to_files", "generate")
     generate(bundle_dir=_bundle_or_default(args.bundle), caption=args.caption, waypoints=args.waypoints,
              frames=args.frames,
              seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units,
@@ -200,7 +200,7 @@ def run_generate(args):
 
 
 def run_batch(args):
-    generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
+    generate_batch = _library_function("t2mjax.runtime.outputs", "generate_batch_to_files", "batch")
     jobs, problems = args.jobs_parsed
     report = generate_batch(bundle_dir=_bundle_or_default(args.bundle), jobs=jobs, out_dir=args.out,
                             batch_size=args.batch_size,
@@ -212,7 +212,7 @@ def run_batch(args):
 
 
 def run_render(args):
-    render = _library_function("t2mjax.render", "render_clip_file", "render")
+    render = _library_function("t2mjax.files.render", "render_clip_file", "render")
     render(args.clip, mp4=args.mp4, gif=args.gif)
     return 0
 
@@ -228,7 +228,7 @@ def run_train(args):
 
 
 def run_bundle(args):
-    assemble = _library_function("t2mjax.assemble", "assemble_bundle", "bundle")
+    assemble = _library_function("t2mjax.persistence.assemble", "assemble_bundle", "bundle")
     assemble(args.out, vq=args.vq, gpt=args.gpt, controller=args.controller, stats=args.stats, clip=args.clip,
              text=args.text, minilm=args.minilm, force=args.force)
     return 0
@@ -250,7 +250,7 @@ def run_demo(args):
 # ---------------------------------------------------------------- parser
 
 def _bundle_or_default(bundle):
-    from t2mjax import default_model  # no numpy or jax: finding a path only
+    from t2mjax.persistence import default_model  # no numpy or jax: finding a path only
 
     return default_model.resolve(bundle)
 
@@ -258,7 +258,7 @@ def _bundle_or_default(bundle):
 def _default_limits():
     """(" (N for BUNDLE)", ...) of the bundle a command without --bundle runs on, for --help; blanks when
     there is none to read (the limits are the loaded bundle's: t2mjax-small's are not the converted model's)."""
-    from t2mjax import default_model  # json only
+    from t2mjax.persistence import default_model  # json only
 
     try:
         bundle = default_model.resolve(None)
@@ -357,7 +357,7 @@ def build_parser():
 
     assemble = commands.add_parser("bundle", help="assemble a bundle from component directories and stats",
                                    description="Assemble a bundle from trained or converted component directories "
-                                               "(t2mjax.components) and a bones_stats folder; the layout is read off "
+                                               "(t2mjax.persistence.components) and a bones_stats folder; the layout is read off "
                                                "the stats. Without --clip or --text the bundle loads, but the "
                                                "Engine needs a text component to generate.")
     assemble.add_argument("--vq", required=True, type=argtypes.existing_dir, help="VQ component (e.g. RUN/vq)")
@@ -368,7 +368,7 @@ def build_parser():
     text = assemble.add_mutually_exclusive_group()
     text.add_argument("--clip", type=argtypes.existing_dir, default=None, help="CLIP text component (optional)")
     text.add_argument("--text", type=argtypes.existing_dir, default=None,
-                      help="text-table component (t2mjax.text_table; optional): the text encoder of a bundle without CLIP")
+                      help="text-table component (t2mjax.text.text_table; optional): the text encoder of a bundle without CLIP")
     text.add_argument("--minilm", type=argtypes.existing_dir, default=None,
                       help="all-MiniLM-L6-v2 component (`python -m convert.minilm DIR`; optional)")
     assemble.add_argument("--out", required=True, help="bundle directory to create")
@@ -396,7 +396,7 @@ def build_parser():
     from t2mjax.export.cli import add_export_command  # argparse only, like add_data_commands
 
     add_export_command(commands)
-    from t2mjax.refine_cli import add_refine_command  # argparse only, like add_data_commands
+    from t2mjax.runtime.refine_cli import add_refine_command  # argparse only, like add_data_commands
 
     add_refine_command(commands)
     return parser
@@ -428,7 +428,7 @@ def parse_args(argv=None):
     args = parser.parse_args(_attach_dash_values(list(sys.argv[1:] if argv is None else argv)))
     command_parser = args.command_parser
     if args.command == "generate":
-        from t2mjax import constraints
+        from t2mjax.geometry import constraints
 
         args.waypoints = constraints.ConstraintList.empty() if args.waypoints is None else args.waypoints
         try:

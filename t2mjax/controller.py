@@ -5,7 +5,7 @@ Axis letters: B batch, T frames, K waypoints (padded, with a mask), D width, H G
 t2mjax's definition of the published controller (its code is not public): a closed-loop GRU over per-frame
 state, the next waypoints, an attention read of the not-yet-visited waypoints and the caption, with a
 pure-pursuit prior it corrects. docs/CONTROLLER.md specifies the inputs, the GRU, the heads, the prior, the
-integration and the initial state. Angles are psi-convention path angles (t2mjax/angles.py): head[t] is the
+integration and the initial state. Angles are psi-convention path angles (t2mjax/geometry/angles.py): head[t] is the
 integrated travel heading (continuous, not wrapped), delta[t] = facing - travel (wrapped).
 """
 
@@ -20,10 +20,10 @@ import numpy as np
 from flax import struct
 from jaxtyping import Array, Bool, Float
 
-from t2mjax import angles
-from t2mjax.attention import attend
-from t2mjax.config import DictConfig
-from t2mjax.numerics import safe_norm
+from t2mjax.geometry import angles
+from t2mjax.core.attention import attend
+from t2mjax.core.config import DictConfig
+from t2mjax.core.numerics import safe_norm
 
 STATE_FEATURES = 5  # x, z, t, cos head, sin head
 WAYPOINT_FEATURES = 4  # forward, left, dt, required speed
@@ -346,7 +346,7 @@ def rollout(variables, cfg, caption_BC: Float[Array, "B C"], waypoints_BK3: Floa
     stop (optional, traced, >= T, not batched): frames from `stop` on are not computed at all (P and head hold,
     delta, speed and turn are 0); a frame-dependent lax.cond, so a rollout padded to a frame bucket costs only
     the steps it needs. Waypoint frames must be integers in [0, T - 1], one target per frame (the request layer
-    checks this: t2mjax/requests.py).
+    checks this: t2mjax/runtime/requests.py).
     """
     num_steps = cfg.max_frames if num_steps is None else num_steps
     waypoints, mask, step = make_step_fn(variables, cfg, caption_BC, waypoints_BK3, mask_BK)

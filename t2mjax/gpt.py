@@ -8,7 +8,7 @@ Ids 0..num_vq-1 are VQ codes, num_vq is END and num_vq + 1 is PAD; the head pred
 Submodules carry the torch attribute names, so convert/gpt.py is a mapping table; each block's query, key and
 value are one fused `qkv` projection (one 512 x 1536 kernel streams faster on XLA:CPU than three 512 x 512).
 The learned `pos_embedding` of the original is never used in its forward and has no counterpart here.
-Sampling is `sample` / `continue_sample` at the end; the loop itself is model-agnostic (t2mjax/sampling.py).
+Sampling is `sample` / `continue_sample` at the end; the loop itself is model-agnostic (t2mjax/nn/sampling.py).
 """
 
 import dataclasses
@@ -21,9 +21,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
-from t2mjax import kv_cache, sampling
-from t2mjax.attention import attend
-from t2mjax.config import DictConfig
+from t2mjax.nn import kv_cache, sampling
+from t2mjax.core.attention import attend
+from t2mjax.core.config import DictConfig
 
 LAYER_NORM_EPS = 1e-5  # torch's default; Flax's is 1e-6
 INIT_STD = 0.02  # the original's _init_weights

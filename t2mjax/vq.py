@@ -21,9 +21,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import buckets, vq_quantizer
-from t2mjax.config import DictConfig
-from t2mjax.vq_quantizer import QUANTIZERS
+from t2mjax.core import buckets
+from t2mjax.nn import vq_quantizer
+from t2mjax.core.config import DictConfig
+from t2mjax.nn.vq_quantizer import QUANTIZERS
 
 ACTIVATIONS = {
     "relu": nn.relu,
@@ -325,7 +326,7 @@ def decode_padded(variables, cfg, ids_BN, lengths_B):
 def pad_token_rows(rows, max_tokens=None):
     """Id sequences of any lengths -> (ids [B, Nmax] int32, lengths [B] int32) for `decode_padded`.
 
-    Nmax is `max_tokens` if given, else the token bucket of the longest row (t2mjax.buckets). Padding ids are 0 (ignored); an empty
+    Nmax is `max_tokens` if given, else the token bucket of the longest row (t2mjax.core.buckets). Padding ids are 0 (ignored); an empty
     row is allowed and decodes to no frames.
     """
     if len(rows) == 0:

@@ -4,14 +4,14 @@ Axis letters: Tb body frames, T controller frames, J joints (30). Every function
 [...]; they broadcast between the body and the controller inputs (one body on many paths, or many on one).
 
 No parameters, jittable, differentiable with finite gradients everywhere (standing bodies, zero-length paths
-and coincident path points included). Heading conventions come from t2mjax.angles, the 369 layout from
-t2mjax.motion.
+and coincident path points included). Heading conventions come from t2mjax.geometry.angles, the 369 layout from
+t2mjax.geometry.motion.
 """
 
 import jax
 import jax.numpy as jnp
 
-from t2mjax import angles, motion
+from t2mjax.geometry import angles, motion
 
 # Time term of the arc length (metres per frame): s + EPS_TIME * t is strictly increasing, so s_b is
 # invertible while the body stands. Small next to a walk (~4 cm per frame), large enough to be resolved in
@@ -173,7 +173,7 @@ def recompose(body369, P, head, delta, face_sign=angles.FACE_SIGN, eps_time=EPS_
     """A-warp the body by arc length onto P and face it by the head-facing rule (SYSTEM.md, Recompose).
 
     body369 [..., Tb, 369] (absolute root layout), P [..., T, 2] the controller's root path (x, z), head [..., T]
-    its integrated travel heading and delta [..., T] its yaw offset (psi convention, t2mjax.angles).
+    its integrated travel heading and delta [..., T] its yaw offset (psi convention, t2mjax.geometry.angles).
     Returns (out369 [..., T, 369], valid_len [...]):
     - root x, z = P[t]; root y, limbs (local positions and rotations, yawed) and contacts from the body at
       tau(t) = s_b^-1(s_c(t)); heading = theta_target = (pi/2 - head) + face_sign * delta; velocities

@@ -3,9 +3,10 @@
 import jax
 import numpy as np
 
-from t2mjax import bundle, caption_features, components
+from t2mjax.persistence import bundle, components
+from t2mjax.text import caption_features
 from t2mjax import controller as ctrl
-from t2mjax.angles import FACE_SIGN
+from t2mjax.geometry.angles import FACE_SIGN
 from t2mjax.data import build, store
 from t2mjax.testing import synthetic
 from t2mjax.testing.configs import tiny_controller

@@ -8,8 +8,8 @@ import sys
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import constraints
-from t2mjax.engine import Engine
+from t2mjax.geometry import constraints
+from t2mjax.runtime.engine import Engine
 
 CAPTION = "a person walks forward"
 

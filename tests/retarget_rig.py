@@ -3,7 +3,7 @@
 The rig has SOMA-30's bones, but: some joints renamed; another zero pose (every joint's local frame turned by a
 fixed signed permutation B[j], as Maya-style joint orients bake them in); centimetres; Z up; a 6-channel
 pelvis under a moving world root; `XYZ` rotation channels; any frame rate. Written here with scipy's Euler
-angles, not with t2mjax.bvh, so that the reader is checked against an independent writer.
+angles, not with t2mjax.files.bvh, so that the reader is checked against an independent writer.
 """
 
 import json
@@ -11,7 +11,7 @@ import json
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from t2mjax import skeleton
+from t2mjax.geometry import skeleton
 
 RENAMED = {"Hips": "pelvis", "Spine1": "spine_01", "LeftArm": "upperarm_l", "RightShin": "calf_r",
            "Head": "head_bone", "LeftToeBase": "ball_l"}

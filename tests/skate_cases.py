@@ -11,7 +11,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import angles, motion, skeleton, warp
+from t2mjax.geometry import angles, motion, skeleton
+from t2mjax import warp
 
 FACTORS = (1.5, 2.0)
 FACINGS = ("follow", "fixed")

@@ -28,7 +28,8 @@ import numpy as np
 import torch
 import transformers
 
-from t2mjax import gpt, motion
+from t2mjax import gpt
+from t2mjax.geometry import motion
 from tests.conftest import EXAMPLES
 from tests.reference import gpt as reference_gpt
 from tests.reference.controller import ReferenceController

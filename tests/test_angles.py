@@ -1,10 +1,10 @@
-"""The heading conventions (t2mjax.angles) against the definitions in SYSTEM.md and MOTION_FORMAT.md."""
+"""The heading conventions (t2mjax.geometry.angles) against the definitions in SYSTEM.md and MOTION_FORMAT.md."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import angles, motion, skeleton
+from t2mjax.geometry import angles, motion, skeleton
 
 
 def test_psi_is_atan2_of_dz_dx():

@@ -1,4 +1,4 @@
-"""`t2mjax bundle` (t2mjax/assemble.py): a bundle from component directories plus stats, its layout read off
+"""`t2mjax bundle` (t2mjax/persistence/assemble.py): a bundle from component directories plus stats, its layout read off
 the stats, a text table in place of CLIP (the Engine generates from it), and a clear error for every pair of
 components that does not fit together."""
 
@@ -8,9 +8,12 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import assemble, bundle, cli, components, constraints, text_table
+from t2mjax.persistence import assemble, bundle, components
+from t2mjax import cli
+from t2mjax.geometry import constraints
+from t2mjax.text import text_table
 from t2mjax.controller import ControllerConfig
-from t2mjax.engine import Engine
+from t2mjax.runtime.engine import Engine
 from t2mjax.testing import synthetic
 from t2mjax.testing.configs import tiny_gpt, tiny_vq
 from tests.numpy_init import random_variables

@@ -7,7 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from t2mjax import cli, components, motion, motion_evaluator
+from t2mjax import cli
+from t2mjax.persistence import components
+from t2mjax.geometry import motion
+from t2mjax.nn import motion_evaluator
 from t2mjax.data import store
 from t2mjax.evaluation import body_fidelity, labels as labels_io
 from tests.eval_helpers import clip_dataset

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import kinematics, pipeline, skeleton
+from t2mjax.geometry import kinematics, skeleton
+from t2mjax.runtime import pipeline
 from tests.conftest import CLIP_NAMES
 
 PARENTS = [-1, 0, 1, 2, 3, 4, 5, 6, 6, 6, 3, 10, 11, 12, 13, 13, 3, 16, 17, 18, 19, 19, 0, 22, 23, 24,
@@ -63,7 +64,7 @@ def test_a_bone_of_zero_length_takes_the_rest_direction_with_finite_gradients(re
 
 
 def test_the_decoded_body_is_on_the_skeleton(tiny_bundle):
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
 
     engine = Engine.load(tiny_bundle["bundle"])
     spec = engine.spec(64)

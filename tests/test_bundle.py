@@ -10,7 +10,7 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import bundle, components
+from t2mjax.persistence import bundle, components
 from t2mjax.testing.synthetic import synthetic_parts
 
 LAYOUT = {"root_mode": "absolute", "face_sign": -1.0, "fps": 30.0}
@@ -194,7 +194,7 @@ def test_bad_save_arguments(tmp_path, parts):
 
 def test_loading_never_needs_torch_or_transformers(saved):
     code = ("import sys; sys.modules['torch'] = None; sys.modules['transformers'] = None\n"
-            "from t2mjax.engine import Engine\n"
+            "from t2mjax.runtime.engine import Engine\n"
             f"engine = Engine.load({str(saved)!r})\n"
             "loaded = [m for m, v in sys.modules.items() if v is not None]\n"
             "assert not [m for m in loaded if m.split('.')[0] in ('torch', 'transformers', 'tests', 'bench')], loaded\n"
@@ -210,7 +210,7 @@ def test_the_demo_synthetic_bundle_is_built_and_runs_without_torch(tmp_path):
             "import jax\n"
             "from t2mjax import constraints\n"
             "from t2mjax.demo import synthetic\n"
-            "from t2mjax.engine import Engine\n"
+            "from t2mjax.runtime.engine import Engine\n"
             f"path = synthetic.synthetic_bundle({str(tmp_path)!r}, log=lambda message: None)\n"
             "clip = Engine.load(str(path)).generate(['a person walks'], [constraints.parse_waypoints('0,0,0;63,1,2')],\n"
             "                                       64, jax.random.key(0))[0]\n"

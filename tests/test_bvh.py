@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from t2mjax import bvh, skeleton
+from t2mjax.files import bvh
+from t2mjax.geometry import skeleton
 from tests.conftest import CLIP_NAMES, EXAMPLES
 
 PARENTS = np.array(skeleton.PARENTS)

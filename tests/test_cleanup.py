@@ -1,4 +1,4 @@
-"""Foot-contact cleanup (t2mjax.cleanup) on the shared clips: identity, skate removed, degenerate inputs.
+"""Foot-contact cleanup (t2mjax.geometry.cleanup) on the shared clips: identity, skate removed, degenerate inputs.
 
 Every clip is cut to its first CLIP_FRAMES frames so that one batch of 44 clips (8 shared clips, their 32
 skating recompositions, 4 degenerate cases) compiles once.
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import cleanup, metrics, motion, skeleton
+from t2mjax.geometry import cleanup, metrics, motion, skeleton
 from tests.conftest import CLIP_NAMES
 from tests.reference import foot_metrics_np
 from tests.reference.cleanup_np import pinned_positions
@@ -134,7 +134,7 @@ def test_skate_drops_to_ground_truth_level_without_moving_the_path(batch):
 
 def _bone_mismatch(features, offsets):
     """|(p[j] - p[parent]) - R_global[parent] offset[j]| [T, J - 1]: how far the rotations are from driving
-    the positions, bone by bone (the FK convention of t2mjax.kinematics)."""
+    the positions, bone by bone (the FK convention of t2mjax.geometry.kinematics)."""
     parents = np.array(skeleton.PARENTS)
     joints = _joints(features)
     rotations = np.asarray(motion.global_rotations(jnp.asarray(features)))

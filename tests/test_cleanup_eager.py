@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import cleanup, motion
+from t2mjax.geometry import cleanup, motion
 from tests.skate_cases import short_skating_clip
 
 

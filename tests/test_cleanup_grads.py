@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from t2mjax import cleanup, motion
+from t2mjax.geometry import cleanup, motion
 from tests.skate_cases import short_skating_clip
 
 FRAMES = 40

@@ -85,7 +85,7 @@ def record_calls(monkeypatch):
         def call(*args, **kwargs):
             calls.append((module_name, function_name, args, kwargs))
             if function_name == "generate_batch_to_files":  # what the batch command prints and exits with
-                from t2mjax.outputs import BatchReport
+                from t2mjax.runtime.outputs import BatchReport
 
                 return BatchReport(failed=list(kwargs["problems"]))
         return call
@@ -101,7 +101,7 @@ def test_generate_dispatch_gets_parsed_values(bundle_dir, monkeypatch, capsys):
                            "--bvh", "c.bvh", "--units", "cm"], capsys)
     assert code == 0
     [(module, function, args, kwargs)] = calls
-    assert (module, function, args) == ("t2mjax.outputs", "generate_to_files", ())
+    assert (module, function, args) == ("t2mjax.runtime.outputs", "generate_to_files", ())
     assert [(c.frame, *c.value) for c in kwargs["waypoints"]] == [(0, 0.0, 0.0), (100, 1.5, 4.0), (199, 0.0, 8.0)]
     assert (kwargs["frames"], kwargs["seed"], kwargs["bvh"], kwargs["bvh_units"], kwargs["mp4"]) == \
         (200, 7, "c.bvh", "cm", None)

@@ -1,4 +1,4 @@
-"""t2mjax.clip on tiny configs: layer and end-to-end parity with OpenAI's clip/model.py, jit, shapes, errors."""
+"""t2mjax.text.clip on tiny configs: layer and end-to-end parity with OpenAI's clip/model.py, jit, shapes, errors."""
 
 import dataclasses
 import importlib.util
@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from convert.clip import state_dict_to_variables
-from t2mjax import buckets, clip
-from t2mjax.clip import CLIPTextConfig
+from t2mjax.core import buckets
+from t2mjax.text import clip
+from t2mjax.text.clip import CLIPTextConfig
 from t2mjax.testing.configs import tiny_clip
 
 TINY = tiny_clip()

@@ -11,8 +11,9 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import buckets, constraints
-from t2mjax.engine import Engine
+from t2mjax.core import buckets
+from t2mjax.geometry import constraints
+from t2mjax.runtime.engine import Engine
 from tests.synthetic_assets import session_bundle
 
 BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT

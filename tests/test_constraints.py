@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from t2mjax import constraints
-from t2mjax.constraints import JOINT_ROOT_XZ, ROOT_XZ, ConstraintList
+from t2mjax.geometry import constraints
+from t2mjax.geometry.constraints import JOINT_ROOT_XZ, ROOT_XZ, ConstraintList
 from tests.conftest import EXAMPLES
 
 CARD_WAYPOINTS = [(0, 0.0, 0.0), (100, 1.5, 4.0), (199, 0.0, 8.0)]

@@ -1,11 +1,11 @@
-"""Contact spans (t2mjax.contact_spans) against loops over frames written from the definitions."""
+"""Contact spans (t2mjax.geometry.contact_spans) against loops over frames written from the definitions."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import contact_spans
+from t2mjax.geometry import contact_spans
 from tests.reference.cleanup_np import contact_spans as reference_spans, pinned_frames
 
 FRAMES = 23

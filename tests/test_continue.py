@@ -9,8 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import constraints, controller, gpt, pipeline
-from t2mjax.engine import Engine
+from t2mjax.geometry import constraints
+from t2mjax import controller, gpt
+from t2mjax.runtime import pipeline
+from t2mjax.runtime.engine import Engine
 from tests.engine_helpers import make_standing
 
 FRAMES = 200

@@ -1,4 +1,4 @@
-"""convert/clip.py: both checkpoint layouts -> orbax -> t2mjax.clip, against transformers and OpenAI in PyTorch.
+"""convert/clip.py: both checkpoint layouts -> orbax -> t2mjax.text.clip, against transformers and OpenAI in PyTorch.
 
 The oracle is transformers' CLIPTextModelWithProjection with random weights. Its weights are also written in
 OpenAI's layout, with a mapping written here independently of the converter, and checked by loading them into
@@ -15,9 +15,9 @@ import torch
 import transformers
 
 from convert import clip as convert_clip
-from t2mjax import components
-from t2mjax.clip import VIT_B32, encode_text
-from t2mjax.tokenizer import tokenize
+from t2mjax.persistence import components
+from t2mjax.text.clip import VIT_B32, encode_text
+from t2mjax.text.tokenizer import tokenize
 
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])
 PARITY_ATOL = 1e-4  # the issue's bound on the max abs difference, fp32 on CPU

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from convert import controller as convert_controller
-from t2mjax import components
+from t2mjax.persistence import components
 from t2mjax import controller as ctrl
 from t2mjax.testing.configs import tiny_controller
 from tests.reference.controller import ReferenceController

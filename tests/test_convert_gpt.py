@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from convert import gpt as convert_gpt
-from t2mjax import checkpoint, components, gpt
+from t2mjax.persistence import checkpoint, components
+from t2mjax import gpt
 from t2mjax.testing.configs import tiny_gpt
 from tests.reference import gpt as reference
 

@@ -10,7 +10,8 @@ import torch
 
 from convert import torch_io
 from convert import vq as convert_vq
-from t2mjax import checkpoint, components, vq
+from t2mjax.persistence import checkpoint, components
+from t2mjax import vq
 from tests.reference.vq import ReferenceVQVAE
 
 TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24)

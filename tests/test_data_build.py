@@ -8,7 +8,9 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import bvh, cli, motion
+from t2mjax.files import bvh
+from t2mjax import cli
+from t2mjax.geometry import motion
 from t2mjax.data import build, mirror, store
 from tests.conftest import CLIP_NAMES
 

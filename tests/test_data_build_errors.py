@@ -6,7 +6,9 @@ import json
 import numpy as np
 import pytest
 
-from t2mjax import bvh, cli, skeleton
+from t2mjax.files import bvh
+from t2mjax import cli
+from t2mjax.geometry import skeleton
 from t2mjax.data import build, records, store
 
 

@@ -13,7 +13,7 @@ import tarfile
 import numpy as np
 import pytest
 
-from t2mjax import bvh
+from t2mjax.files import bvh
 from t2mjax.data import build, label_captions, records, store
 from t2mjax.data.readers import bandai
 from tests.conftest import SHARED

@@ -3,7 +3,7 @@
 import jax
 import numpy as np
 
-from t2mjax import motion
+from t2mjax.geometry import motion
 from t2mjax.data import encode
 
 LENGTHS = (2, 3, 4, 5, 33, 47)

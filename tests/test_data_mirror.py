@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import motion, skeleton
+from t2mjax.geometry import motion, skeleton
 from t2mjax.data import mirror
 from tests.conftest import CLIP_NAMES
 

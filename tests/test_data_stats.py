@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from t2mjax import motion
+from t2mjax.geometry import motion
 from t2mjax.data import stats
 
 

@@ -13,7 +13,9 @@ import types
 import numpy as np
 import pytest
 
-from t2mjax import bundle, cli, default_model, outputs
+from t2mjax.persistence import bundle, default_model
+from t2mjax import cli
+from t2mjax.runtime import outputs
 from t2mjax.demo import server, session
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -108,7 +110,7 @@ def test_the_package_data_globs_ship_every_model_file():
     shipped = {path for pattern in patterns for path in glob.glob(pattern, root_dir=PACKAGE, recursive=True)}
     model_files = [path.relative_to(PACKAGE).as_posix() for path in default_model.DEFAULT_DIR.rglob("*")
                    if path.is_file()]
-    assert {"models/t2mjax-small/manifest.json", "models/t2mjax-small/CARD.md"} <= set(model_files)
+    assert {"weights/t2mjax-small/manifest.json", "weights/t2mjax-small/CARD.md"} <= set(model_files)
     assert not [path for path in model_files if path not in shipped]
 
 

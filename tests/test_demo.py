@@ -14,7 +14,8 @@ import urllib.request
 import numpy as np
 import pytest
 
-from t2mjax import bvh, skeleton
+from t2mjax.files import bvh
+from t2mjax.geometry import skeleton
 from t2mjax.demo import presets, scene, session, synthetic
 
 # ---------------------------------------------------------------------- presets (no server)
@@ -271,7 +272,7 @@ def test_no_constraints_uses_the_model_path(app):
 
 
 def test_align_to_puts_frame_zero_at_the_given_root_and_heading(app):
-    from t2mjax import motion
+    from t2mjax.geometry import motion
 
     features = app.clip.features
     aligned = session.align_to(features, (2.0, -3.0), 1.0)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from t2mjax.demo import session
-from t2mjax.engine import Engine
+from t2mjax.runtime.engine import Engine
 
 
 @pytest.fixture(scope="module")

@@ -11,8 +11,11 @@ import imageio.v2 as imageio
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import bvh, cli, clip, constraints, controller, kinematics, motion, skeleton, tokenizer
-from t2mjax.engine import Engine
+from t2mjax.files import bvh
+from t2mjax import cli, controller
+from t2mjax.text import clip, tokenizer
+from t2mjax.geometry import constraints, kinematics, motion, skeleton
+from t2mjax.runtime.engine import Engine
 
 CAPTION = "a neutral paced forward walk from start to finish"
 WAYPOINTS = "0,0,0;100,1.5,4;199,0,8"

@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 
 from convert.build_bundle import build_bundle
-from t2mjax import buckets, constraints, motion, pipeline, warp
-from t2mjax.engine import Engine
+from t2mjax.core import buckets
+from t2mjax.geometry import constraints, motion
+from t2mjax.runtime import pipeline
+from t2mjax import warp
+from t2mjax.runtime.engine import Engine
 from tests.conftest import REPO
 from tests.engine_helpers import make_standing
 
@@ -91,7 +94,7 @@ def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp
     script = (
         "import json, sys, jax, numpy as np\n"
         "from t2mjax import constraints\n"
-        "from t2mjax.engine import Engine\n"
+        "from t2mjax.runtime.engine import Engine\n"
         "assert len(jax.devices()) == 4, jax.devices()\n"
         "args = json.loads(sys.argv[1])\n"
         "engine = Engine.load(args['bundle'])\n"

@@ -4,8 +4,8 @@ noted; cleanup=False and --no-cleanup leave the recompose as it is."""
 import jax
 import numpy as np
 
-from t2mjax import constraints, motion
-from t2mjax.engine import Engine
+from t2mjax.geometry import constraints, motion
+from t2mjax.runtime.engine import Engine
 from tests.cli_helpers import run_main
 
 

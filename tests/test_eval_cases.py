@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import constraints, motion
+from t2mjax.geometry import constraints, motion
 from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import modes
 from tests.eval_helpers import clip_dataset

@@ -10,7 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from t2mjax import caption_features, cli
+from t2mjax.text import caption_features
+from t2mjax import cli
 from t2mjax.evaluation import cli as eval_cli, modes, systems
 from tests.eval_helpers import clip_dataset, tiny_controller_dir
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from t2mjax import cli
-from t2mjax.engine import Engine
+from t2mjax.runtime.engine import Engine
 from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import runner
 from tests.eval_helpers import clip_dataset, tiny_bundle_dir, tiny_controller_dir

@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import metrics, motion, skeleton
+from t2mjax.geometry import metrics, motion, skeleton
 from t2mjax.evaluation import scoring
 
 FPS = 30.0

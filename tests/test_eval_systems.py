@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import angles, metrics, motion
+from t2mjax.geometry import angles, metrics, motion
 from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import runner, systems
 from tests.conftest import CLIP_NAMES

@@ -11,7 +11,8 @@ import torch
 from convert import export_gpt, export_vq
 from convert import gpt as convert_gpt
 from convert import vq as convert_vq
-from t2mjax import components, gpt, vq
+from t2mjax.persistence import components
+from t2mjax import gpt, vq
 from t2mjax.testing.configs import tiny_gpt
 from tests.conftest import SHARED
 from tests.numpy_init import random_variables

@@ -11,7 +11,9 @@ import numpy as np
 import onnxruntime
 import pytest
 
-from t2mjax import motion, pipeline, sampling
+from t2mjax.geometry import motion
+from t2mjax.runtime import pipeline
+from t2mjax.nn import sampling
 from t2mjax.export import draw as draw_lib
 from t2mjax.export import onnx_graphs
 from t2mjax.export import request as request_lib

@@ -13,8 +13,9 @@ import torch
 
 from convert import gpt as convert_gpt
 from convert import torch_io
-from t2mjax import bundle, cli, components
-from t2mjax.engine import Engine
+from t2mjax.persistence import bundle, components
+from t2mjax import cli
+from t2mjax.runtime.engine import Engine
 from t2mjax.testing.synthetic import build_synthetic_bundle
 from tests import synthetic_assets
 

@@ -7,8 +7,10 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import cli, constraints, outputs
-from t2mjax.engine import Engine
+from t2mjax import cli
+from t2mjax.geometry import constraints
+from t2mjax.runtime import outputs
+from t2mjax.runtime.engine import Engine
 from tests.cli_helpers import run_main as run
 
 
@@ -57,7 +59,7 @@ def test_two_outputs_on_one_file_is_an_error(tmp_path):
 
 
 def test_a_failed_render_leaves_no_file_behind(tiny_bundle, tmp_path, monkeypatch, capsys):
-    from t2mjax import render
+    from t2mjax.files import render
 
     def broken_writer(target, fps):
         raise OSError("ffmpeg: encoder not found")
@@ -93,7 +95,7 @@ def test_a_waypoint_at_negative_x_in_the_space_form(tiny_bundle, tmp_path, capsy
 
 
 def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle):
-    from t2mjax import default_model
+    from t2mjax.persistence import default_model
 
     monkeypatch.delenv(cli.BUNDLE_ENV, raising=False)
     frames, waypoints = default_model.limits(default_model.default_dir())
@@ -107,7 +109,7 @@ def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle
 
 
 def test_frames_beyond_the_bundles_limit_are_refused_before_loading(tiny_bundle, tmp_path, capsys, no_engine):
-    from t2mjax import default_model
+    from t2mjax.persistence import default_model
 
     frames, _ = default_model.limits(tiny_bundle["bundle"])
     argv = generate_args(tiny_bundle["bundle"], tmp_path / "c.npz")

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import kinematics, motion
+from t2mjax.geometry import kinematics, motion
 from tests.conftest import CLIP_NAMES
 
 FK_TOLERANCE = 1e-5  # m; float32 FK measures at most 9.5e-7 m on the shared clips (bench/motion_features.py)

@@ -1,10 +1,10 @@
-"""Two-bone leg IK (t2mjax.leg_ik) checked against its geometric definition on random legs."""
+"""Two-bone leg IK (t2mjax.geometry.leg_ik) checked against its geometric definition on random legs."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import leg_ik
+from t2mjax.geometry import leg_ik
 
 LEFT = np.array([1.0, 0.0, 0.0])  # the bend hint: the character's left, knees bend forward (+Z)
 LEGS = 64

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import angles, constraints, metrics, motion, skeleton
+from t2mjax.geometry import angles, constraints, metrics, motion, skeleton
 from tests.conftest import EXAMPLES
 
 FPS = 30.0

@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from convert import minilm as convert_minilm
-from t2mjax import bundle, caption_features, constraints, minilm
-from t2mjax.captions import CaptionEncoder, SentenceEncoder
-from t2mjax.engine import Engine
+from t2mjax.persistence import bundle
+from t2mjax.text import caption_features, minilm
+from t2mjax.geometry import constraints
+from t2mjax.text.captions import CaptionEncoder, SentenceEncoder
+from t2mjax.runtime.engine import Engine
 from t2mjax.testing.configs import tiny_minilm
 from t2mjax.testing.synthetic import build_synthetic_bundle, synthetic_parts, synthetic_stats
 
@@ -124,7 +126,8 @@ def test_minilm_features_need_a_minilm_encoder(clip_bundle):
 
 
 def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
-    from t2mjax import default_model, text_table
+    from t2mjax.persistence import default_model
+    from t2mjax.text import text_table
 
     engine = Engine.load(default_model.DEFAULT_DIR)
     assert bundle.TEXT_ENCODER not in engine.bundle.manifest  # written before the field
@@ -135,7 +138,8 @@ def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
 
 
 def test_t2mjax_bundle_assembles_a_minilm_bundle(tmp_path, capsys):
-    from t2mjax import assemble, cli, components
+    from t2mjax.persistence import assemble, components
+    from t2mjax import cli
 
     parts = minilm_parts()
     paths = {}

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from convert import minilm as convert_minilm
-from t2mjax import components
-from t2mjax.captions import SentenceEncoder
+from t2mjax.persistence import components
+from t2mjax.text.captions import SentenceEncoder
 from tests.reference import minilm as reference
 
 WEIGHTS = convert_minilm.WEIGHTS

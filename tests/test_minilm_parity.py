@@ -1,12 +1,12 @@
-"""t2mjax.minilm on the real all-MiniLM-L6-v2 weights against transformers' BertModel + mean pooling + L2 norm
+"""t2mjax.text.minilm on the real all-MiniLM-L6-v2 weights against transformers' BertModel + mean pooling + L2 norm
 (tests/reference/minilm.py), on 50 captions: token ids equal, features within 1e-5."""
 
 import numpy as np
 import pytest
 
 from convert import minilm as convert_minilm
-from t2mjax import minilm
-from t2mjax.captions import SentenceEncoder
+from t2mjax.text import minilm
+from t2mjax.text.captions import SentenceEncoder
 from tests.reference import minilm as reference
 
 ATOL = 1e-5

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from convert import minilm as convert_minilm
-from t2mjax.captions import SentenceEncoder
+from t2mjax.text.captions import SentenceEncoder
 from train import controller_captions
 
 TEXTS = ["a person walks forward", "an old man shuffles forward", "someone jogs quickly"]

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import motion, skeleton, smoothing
+from t2mjax.geometry import motion, skeleton, smoothing
 from tests.conftest import CLIP_NAMES
 
 encode = jax.jit(motion.encode_features)

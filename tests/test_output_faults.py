@@ -13,7 +13,10 @@ import time
 import numpy as np
 import pytest
 
-from t2mjax import cli, outputs, render, staged_files, video
+from t2mjax import cli
+from t2mjax.runtime import outputs
+from t2mjax.files import render, video
+from t2mjax.core import staged_files
 from tests.cli_helpers import run_main as run
 from tests.conftest import REPO
 
@@ -43,7 +46,7 @@ def leftovers(folder):
 
 
 def walking_joints(frames=48):
-    from t2mjax import skeleton
+    from t2mjax.geometry import skeleton
 
     joints = np.tile(np.asarray(skeleton.rest_joints(), np.float32)[None], (frames, 1, 1))
     joints[:, :, 2] += np.linspace(0, 2, frames, dtype=np.float32)[:, None]

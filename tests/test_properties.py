@@ -6,7 +6,8 @@ import json
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from t2mjax import cli, constraints
+from t2mjax import cli
+from t2mjax.geometry import constraints
 
 SETTINGS = settings(max_examples=300, deadline=None)
 JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True) | st.text(max_size=8),

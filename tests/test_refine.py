@@ -1,4 +1,4 @@
-"""Refinement through the recompose (t2mjax.refine) on shared clips put on paths their bodies did not walk: no
+"""Refinement through the recompose (t2mjax.runtime.refine) on shared clips put on paths their bodies did not walk: no
 change at zero offsets (against warp.recompose), lower loss and skate, batch independence, a monotone timing,
 check_grads through one step in float64, finite results on degenerate inputs, one compilation."""
 
@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from t2mjax import motion, objectives, refine, warp
+from t2mjax.geometry import motion
+from t2mjax.runtime import objectives, refine
+from t2mjax import warp
 from tests.compile_events import counting_compiles
 from tests.skate_cases import load_clips, scaled_path_controls
 

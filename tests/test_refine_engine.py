@@ -11,8 +11,9 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import constraints, metrics, objectives, outputs
-from t2mjax.engine import Engine
+from t2mjax.geometry import constraints, metrics
+from t2mjax.runtime import objectives, outputs
+from t2mjax.runtime.engine import Engine
 from tests.cli_helpers import run_main
 from tests.compile_events import counting_compiles
 from tests.conftest import REPO

@@ -1,10 +1,10 @@
-"""The metrics refinement added to t2mjax.metrics, on known answers: root_jerk, path_deviation, timing_deviation."""
+"""The metrics refinement added to t2mjax.geometry.metrics, on known answers: root_jerk, path_deviation, timing_deviation."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import metrics, skeleton
+from t2mjax.geometry import metrics, skeleton
 
 FPS = 30.0
 

@@ -6,7 +6,8 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from t2mjax import constraints, render
+from t2mjax.geometry import constraints
+from t2mjax.files import render
 from tests.conftest import EXAMPLES, REPO
 
 CLIP = EXAMPLES / "06_root_waypoints"
@@ -17,7 +18,7 @@ pytestmark = pytest.mark.filterwarnings(r"ignore:os\.fork\(\) was called:Runtime
 
 def test_rendering_stays_an_optional_extra():
     code = (
-        "import sys, t2mjax, t2mjax.constraints, t2mjax.metrics, t2mjax.render; "
+        "import sys, t2mjax, t2mjax.geometry.constraints, t2mjax.geometry.metrics, t2mjax.files.render; "
         "loaded = [m for m in ('matplotlib', 'imageio') if m in sys.modules]; "
         "assert not loaded, loaded"
     )
@@ -76,7 +77,7 @@ def test_bad_input_writes_nothing(tmp_path, kwargs, message):
 def test_render_clip_file_reads_features_and_overlays(tmp_path):
     import jax.numpy as jnp
 
-    from t2mjax import motion
+    from t2mjax.geometry import motion
 
     joints = np.load(CLIP / "motion.npz")["posed_joints"][:12]
     ground = joints[:, 0] * [1.0, 0.0, 1.0]

@@ -11,9 +11,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from t2mjax import buckets, constraints
-from t2mjax.constraints import JOINT_ROOT_XZ, ROOT_XZ, Constraint, ConstraintList
-from t2mjax.engine import Engine
+from t2mjax.core import buckets
+from t2mjax.geometry import constraints
+from t2mjax.geometry.constraints import JOINT_ROOT_XZ, ROOT_XZ, Constraint, ConstraintList
+from t2mjax.runtime.engine import Engine
 
 T = 64
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from t2mjax import bvh, kinematics, skeleton
+from t2mjax.files import bvh
+from t2mjax.geometry import kinematics, skeleton
 from t2mjax.data import records
 from t2mjax.data.readers import bvh as bvh_reader
 from tests import retarget_rig

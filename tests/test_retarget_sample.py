@@ -7,7 +7,8 @@ import shutil
 import numpy as np
 import pytest
 
-from t2mjax import bvh, motion, skeleton
+from t2mjax.files import bvh
+from t2mjax.geometry import motion, skeleton
 from t2mjax.data import build, retarget
 from t2mjax.data.retarget import fidelity, skeleton_map, transfer
 

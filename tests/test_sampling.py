@@ -10,7 +10,7 @@ import scipy.stats
 import torch
 
 from t2mjax import gpt
-from t2mjax.sampling import SamplerOptions, choose_tokens, row_keys, sample_loop
+from t2mjax.nn.sampling import SamplerOptions, choose_tokens, row_keys, sample_loop
 from t2mjax.testing.configs import tiny_gpt
 from tests.gpt_helpers import build, reference_logits
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from t2mjax import skeleton
+from t2mjax.geometry import skeleton
 from t2mjax.data.readers import bvh as bvh_reader
 from t2mjax.data.retarget import skeleton_map
 from tests import retarget_rig

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import motion, smoothing
+from t2mjax.geometry import motion, smoothing
 from tests.conftest import CLIP_NAMES
 
 smooth = jax.jit(smoothing.smooth_root_xz)
@@ -68,7 +68,7 @@ def _acceleration_energy(path):
 def _exact_optimum(pelvis, margin, iterations=20000, rho=0.25):
     """min sum |second difference|^2 s.t. |s - p| <= margin by plain projected ADMM, float64 numpy.
 
-    Written from the problem statement, not from t2mjax.smoothing (no multigrid, no relaxation)."""
+    Written from the problem statement, not from t2mjax.geometry.smoothing (no multigrid, no relaxation)."""
     num_frames = len(pelvis)
     d2 = np.diff(np.eye(num_frames), n=2, axis=0)
     solve = np.linalg.inv(d2.T @ d2 + rho * np.eye(num_frames)) * rho

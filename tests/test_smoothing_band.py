@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from t2mjax import smoothing
+from t2mjax.geometry import smoothing
 
 
 def _dense_x_update(num_frames):

@@ -6,9 +6,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import constraints, decoder_reach, motion, vq
-from t2mjax.engine import Engine
-from t2mjax.streaming import StreamChunk, StreamPath
+from t2mjax.geometry import constraints, motion
+from t2mjax.nn import decoder_reach
+from t2mjax import vq
+from t2mjax.runtime.engine import Engine
+from t2mjax.runtime.streaming import StreamChunk, StreamPath
 from t2mjax.testing.synthetic import build_synthetic_bundle
 
 CAPTION = "a person walks forward"

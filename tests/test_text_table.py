@@ -4,10 +4,12 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import bundle, caption_features, constraints, text_table
+from t2mjax.persistence import bundle
+from t2mjax.text import caption_features, text_table
+from t2mjax.geometry import constraints
 from t2mjax import controller as ctrl
-from t2mjax.captions import seeded_feature
-from t2mjax.engine import Engine
+from t2mjax.text.captions import seeded_feature
+from t2mjax.runtime.engine import Engine
 from t2mjax.testing.synthetic import synthetic_parts, synthetic_stats
 
 CAPTIONS = ("A person is casually walking forward slowly", "A person runs forward and then leaps over an obstacle",

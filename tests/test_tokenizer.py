@@ -1,4 +1,4 @@
-"""t2mjax.tokenizer against OpenAI CLIP's own tokenizer (clip/simple_tokenizer.py of clip-anytorch)."""
+"""t2mjax.text.tokenizer against OpenAI CLIP's own tokenizer (clip/simple_tokenizer.py of clip-anytorch)."""
 
 import gzip
 import importlib.util
@@ -9,7 +9,7 @@ import random
 import numpy as np
 import pytest
 
-from t2mjax import tokenizer as tk
+from t2mjax.text import tokenizer as tk
 
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])
 REPO = pathlib.Path(__file__).resolve().parents[1]

@@ -7,7 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import caption_features, components
+from t2mjax.text import caption_features
+from t2mjax.persistence import components
 from t2mjax.controller import Rollout
 from t2mjax.testing.configs import tiny_controller
 from tests import body_data
@@ -121,8 +122,8 @@ def test_errors_are_clear(dataset_dir, monkeypatch):
     dataset, _ = holdout.open_dataset(dataset_dir, ["clip3"])
     with pytest.raises(ValueError, match="at least window = 100 frames .*longest has 64"):
         data.long_enough(dataset, holdout.TRAIN, 100)
-    from t2mjax import clip
-    from t2mjax.captions import CaptionEncoder
+    from t2mjax.text import clip
+    from t2mjax.text.captions import CaptionEncoder
     from t2mjax.testing.configs import tiny_clip
 
     encoder = CaptionEncoder(clip.init(jax.random.PRNGKey(0), tiny_clip()), tiny_clip())  # 32 wide

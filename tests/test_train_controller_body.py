@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
 
-from t2mjax import angles, metrics, motion
+from t2mjax.geometry import angles, metrics, motion
 from t2mjax.testing import synthetic
 from t2mjax.testing.configs import tiny_controller
 from train import body_losses, waypoints

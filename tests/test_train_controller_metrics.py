@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from t2mjax import metrics, motion, skeleton
+from t2mjax.geometry import metrics, motion, skeleton
 from t2mjax.evaluation import cases as cases_io, report, scoring
 from tests.eval_helpers import clip_dataset
 

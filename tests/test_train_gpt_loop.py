@@ -5,9 +5,12 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import assemble, captions, components, gpt, pipeline
+from t2mjax.persistence import assemble, components
+from t2mjax.text import captions
+from t2mjax import gpt
+from t2mjax.runtime import pipeline
 from tests import body_data
-from t2mjax.caption_features import CLASS_DIM
+from t2mjax.text.caption_features import CLASS_DIM
 from train import controller_captions, loop, optim
 from train import gpt as train_gpt
 from train import vq as train_vq

@@ -4,7 +4,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import gpt, sampling
+from t2mjax import gpt
+from t2mjax.nn import sampling
 from t2mjax.data import transforms
 from t2mjax.testing.configs import tiny_gpt
 from tests.numpy_init import random_variables

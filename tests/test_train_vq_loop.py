@@ -5,7 +5,8 @@ import jax
 import numpy as np
 import pytest
 
-from t2mjax import assemble, cli, components, vq
+from t2mjax.persistence import assemble, components
+from t2mjax import cli, vq
 from tests import body_data
 from train import loop, optim, vq_features
 from train import vq as train_vq

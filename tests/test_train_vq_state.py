@@ -9,7 +9,8 @@ import numpy as np
 import orbax.checkpoint as ocp
 import pytest
 
-from t2mjax import motion, skeleton, vq
+from t2mjax.geometry import motion, skeleton
+from t2mjax import vq
 from tests.conftest import CLIP_NAMES
 from tests.numpy_init import random_variables
 from train import optim, steps, vq_eval, vq_objective

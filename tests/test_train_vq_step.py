@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from convert.vq import convert_state_dict
-from t2mjax import motion
+from t2mjax.geometry import motion
 from tests.reference import vq_objective as reference
 from tests.reference.vq import ReferenceVQVAE
 from train import optim, steps, vq_objective

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from convert.vq import convert_state_dict
-from t2mjax import buckets, vq
+from t2mjax.core import buckets
+from t2mjax import vq
 from tests.conftest import SHARED
 from tests.reference.vq import ReferenceVQVAE
 

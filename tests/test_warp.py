@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from t2mjax import angles, metrics, motion, warp
+from t2mjax.geometry import angles, metrics, motion
+from t2mjax import warp
 from tests.reference.recompose_np import recompose_reference
 
 WALKING = "02_multi_text_prompt"  # walks forward casually: about 5 m in its first 121 frames

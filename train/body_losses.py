@@ -13,8 +13,9 @@ tau = s_b^-1(s_c(t)); over the frames whose s_c is within the body's travel (val
 import jax
 import jax.numpy as jnp
 
-from t2mjax import angles, metrics, motion, warp
-from t2mjax.numerics import masked_mean
+from t2mjax.geometry import angles, metrics, motion
+from t2mjax import warp
+from t2mjax.core.numerics import masked_mean
 
 HUBER_ANGLE = 0.1  # rad
 

@@ -20,9 +20,9 @@ import sys
 import jax
 import optax
 
-from t2mjax import components
+from t2mjax.persistence import components
 from t2mjax import controller as ctrl
-from t2mjax.argtypes import positive_float, positive_int, seed_int
+from t2mjax.core.argtypes import positive_float, positive_int, seed_int
 from train import body_losses, controller_batches, controller_captions, controller_eval, holdout, loop, losses, options
 from train.controller_config import SIZES, TrainConfig, controller_config
 
@@ -121,7 +121,7 @@ def _parse(argv):
                         help="clip ids (or their last part) held out with their mirrored copies (default: the "
                              "dataset's hash split)")
     parser.add_argument("--caption-features", choices=[k for k in controller_captions.KINDS if k != "clip"],
-                        default=None, help="class (keyword classes), seeded (t2mjax.captions.seeded_feature) or "
+                        default=None, help="class (keyword classes), seeded (t2mjax.text.captions.seeded_feature) or "
                                            "minilm (all-MiniLM-L6-v2: --bundle's, else the installed package's); "
                                            "default class, or clip with --bundle")
     parser.add_argument("--bundle", default=None, help="a bundle whose CLIP text tower encodes the captions (with "

@@ -13,7 +13,7 @@ step), so train/loop.py's checkpoints resume it where it was.
 
 import numpy as np
 
-from t2mjax.caption_features import CAPTION_CLASSES
+from t2mjax.text.caption_features import CAPTION_CLASSES
 from train import data, paths, waypoints
 
 

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from t2mjax import controller as ctrl
-from t2mjax.caption_features import CAPTION_CLASSES
+from t2mjax.text.caption_features import CAPTION_CLASSES
 from train import data, losses, paths, waypoints
 
 SPARSE = tuple(1.0 if mode == "sparse_trajectory" else 0.0 for mode in waypoints.MODES)

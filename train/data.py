@@ -7,15 +7,15 @@ Axis letters: B batch, T frames (the training window), N body windows of the poo
   (psi = pi/2 - heading, unwrapped: t2mjax.data.transforms.ControllerTargets) and its own 369-d features as
   the body the body-aware losses recompose.
 - Bodies for procedural rows: every window of T frames at a stride of the split's clips, grouped by caption
-  class (t2mjax.caption_features.caption_class); a procedural row of class c borrows one of class c, with its
+  class (t2mjax.text.caption_features.caption_class); a procedural row of class c borrows one of class c, with its
   caption. Clips shorter than T give no window; a split with none at all is an error.
 """
 
 import grain
 import numpy as np
 
-from t2mjax import motion
-from t2mjax.caption_features import CAPTION_CLASSES, caption_class
+from t2mjax.geometry import motion
+from t2mjax.text.caption_features import CAPTION_CLASSES, caption_class
 from t2mjax.data import loader, records, transforms
 
 

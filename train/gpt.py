@@ -7,7 +7,7 @@ The train clips are tokenised once (t2mjax.data.token_rows) with the VQ and the 
 drop, END, PAD); the objective (train/gpt_objective.py) adds teacher forcing with pkeep corruption and, with
 --windowed, windows cut anywhere in whole rows with up to --window context tokens, as the sliding-window
 sampler feeds the model. Caption features: the CLIP text tower of --bundle, or seeded vectors per caption
-(t2mjax.captions.seeded_feature; the kinds are t2mjax.caption_features', the table train/controller_captions.py's),
+(t2mjax.text.captions.seeded_feature; the kinds are t2mjax.text.caption_features', the table train/controller_captions.py's),
 recorded in the component's meta. OUT holds config.json, metrics.jsonl, checkpoints/ (resumed on a rerun), the
 caption feature cache (controller_captions.CACHE) and at the end gpt/ (a component directory).
 Evaluation: teacher-forced loss and token accuracy on held-out clips and on the training windows.
@@ -20,8 +20,10 @@ import sys
 import jax
 import numpy as np
 
-from t2mjax import assemble, components, gpt, pipeline
-from t2mjax.argtypes import positive_int
+from t2mjax.persistence import assemble, components
+from t2mjax import gpt
+from t2mjax.runtime import pipeline
+from t2mjax.core.argtypes import positive_int
 from train import controller_captions, gpt_data, gpt_objective, holdout, loop, options, parallel, steps
 from train.optim import GPT_OPTIM
 
@@ -32,7 +34,7 @@ DEFAULT_OPTIM = dict(lr=GPT_OPTIM.lr, b1=GPT_OPTIM.b1, b2=GPT_OPTIM.b2, weight_d
 EVAL_REPEATS = 8  # windows drawn per evaluation row in windowed mode
 EVAL_ROWS = 512  # caption rows per evaluated set: the corpus' 31,922 in one batch asked for 137 GB
 INPUT_KEYS = ("ids", "length", "has_end")
-CAPTION_KINDS = ("clip", "seeded", "minilm")  # of t2mjax.caption_features.KINDS; caption classes are the controller's
+CAPTION_KINDS = ("clip", "seeded", "minilm")  # of t2mjax.text.caption_features.KINDS; caption classes are the controller's
 
 
 def caption_table(out_dir, kind, texts, bundle_dir=None):

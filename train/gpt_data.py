@@ -10,7 +10,8 @@ import os
 import jax
 import numpy as np
 
-from t2mjax import assemble, components, vq
+from t2mjax.persistence import assemble, components
+from t2mjax import vq
 from t2mjax.data import loader, records
 from train import vq_features
 

@@ -13,15 +13,15 @@ Terms (SYSTEM.md, "Controller"), each weighted by TrainConfig:
 - travel: travel-relative heading on moving frames, |head - GT travel direction| (Huber on the wrapped angle),
   and the facing head + delta against the GT facing on every frame up to the last waypoint;
 - still: target-zero turn rate on still frames (GT speed below moving_speed), squared turn / max_turn_rate.
-The GT travel direction at frame t is that of the GT step t-1 -> t (t2mjax.angles.travel_heading shifted by a
+The GT travel direction at frame t is that of the GT step t-1 -> t (t2mjax.geometry.angles.travel_heading shifted by a
 frame), because the rollout's head[t] is the direction it stepped in to reach P[t].
 """
 
 import jax
 import jax.numpy as jnp
 
-from t2mjax import angles, metrics
-from t2mjax.numerics import masked_mean, safe_norm
+from t2mjax.geometry import angles, metrics
+from t2mjax.core.numerics import masked_mean, safe_norm
 
 JERK_UNIT = 0.01  # rad
 HUBER_ANGLE = 0.1  # rad

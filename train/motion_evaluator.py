@@ -1,6 +1,6 @@
-"""Train the body evaluator (t2mjax/motion_evaluator.py) on a labelled dataset's training-split ground truth.
+"""Train the body evaluator (t2mjax/nn/motion_evaluator.py) on a labelled dataset's training-split ground truth.
 
-    nice .venv/bin/python -m train.motion_evaluator --dataset runs/corpus-bandai --out t2mjax/models/motion-evaluator \
+    nice .venv/bin/python -m train.motion_evaluator --dataset runs/corpus-bandai --out t2mjax/weights/motion-evaluator \
         [--minutes 4] [--window 64] [--batch 64] [--seed 0]
 
 Each step draws a batch of windows: a content x style cell uniformly (so that small cells count), a training
@@ -22,8 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from t2mjax import components, motion_evaluator
-from t2mjax.argtypes import existing_dir, positive_float, positive_int, seed_int
+from t2mjax.persistence import components
+from t2mjax.nn import motion_evaluator
+from t2mjax.core.argtypes import existing_dir, positive_float, positive_int, seed_int
 from t2mjax.data import label_captions, store
 from t2mjax.evaluation import body_fidelity, labels as labels_io
 
@@ -158,7 +159,7 @@ def card_lines(component, meta):
     size = sum(f.stat().st_size for f in pathlib.Path(component.path).rglob("*") if f.is_file())
     params = sum(int(np.size(x)) for x in jax.tree_util.tree_leaves(component.variables["params"]))
     lines = ["# motion-evaluator: the body evaluator of `t2mjax eval --body-evaluator`", "",
-             "A 1-D conv motion encoder (t2mjax/motion_evaluator.py) over "
+             "A 1-D conv motion encoder (t2mjax/nn/motion_evaluator.py) over "
              f"{cfg.window}-frame windows of the 369-d features with the root removed (canonicalised, dims 0:5 "
              "dropped, joint velocities relative to the pelvis's ground velocity), with a content head "
              f"({len(cfg.contents)}: {', '.join(cfg.contents)}) and a style head ({len(cfg.styles)}: "

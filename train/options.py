@@ -2,7 +2,7 @@
 
 import argparse
 
-from t2mjax.argtypes import positive_float, positive_int, seed_int
+from t2mjax.core.argtypes import positive_float, positive_int, seed_int
 from train import loop
 
 

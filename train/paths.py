@@ -1,6 +1,6 @@
 """Procedural root paths with a ground-truth facing per frame: the controller's synthetic training set.
 
-Axis letters: N paths, T frames. Angles are psi = atan2(dz, dx) (t2mjax/angles.py). Metres, 30 fps.
+Axis letters: N paths, T frames. Angles are psi = atan2(dz, dx) (t2mjax/geometry/angles.py). Metres, 30 fps.
 
 Each path belongs to a caption class:
 - "walk": 0.9-1.7 m/s, facing = travel direction;
@@ -19,7 +19,7 @@ random heading, half the time from rest. Travel only turns while moving (the cha
 
 import numpy as np
 
-from t2mjax.caption_features import CAPTION_CLASSES
+from t2mjax.text.caption_features import CAPTION_CLASSES
 
 CLASS_PROBABILITIES = (0.45, 0.3, 0.25)
 SPEED_RANGES = {"walk": (0.9, 1.7), "jog": (2.2, 3.2), "walk backward": (0.5, 1.0)}  # m/s

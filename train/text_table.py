@@ -3,14 +3,15 @@
     python -m train.text_table --gpt RUN/gpt --out RUN/text [--force]
 
 Axis letters: N table captions, C caption feature width.
-The captions are the ones the GPT component records in meta["caption_features"] (t2mjax/caption_features.py);
+The captions are the ones the GPT component records in meta["caption_features"] (t2mjax/text/caption_features.py);
 the width is its clip_dim, so each row is exactly the feature the GPT saw for that caption in training.
 """
 
 import argparse
 import sys
 
-from t2mjax import components, text_table
+from t2mjax.persistence import components
+from t2mjax.text import text_table
 
 
 def gpt_captions(gpt_dir):

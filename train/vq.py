@@ -17,8 +17,9 @@ import sys
 import jax
 import numpy as np
 
-from t2mjax import assemble, components, vq
-from t2mjax.argtypes import positive_float, positive_int
+from t2mjax.persistence import assemble, components
+from t2mjax import vq
+from t2mjax.core.argtypes import positive_float, positive_int
 from t2mjax.data import loader, records, transforms
 from train import holdout, loop, options, parallel, steps, vq_clip_eval, vq_eval, vq_features, vq_objective
 from train.optim import VQ_OPTIM

@@ -9,7 +9,8 @@ number of codes used are those of the histogram over every token of the set, not
 import jax
 import numpy as np
 
-from t2mjax import vq, vq_quantizer
+from t2mjax import vq
+from t2mjax.nn import vq_quantizer
 from train import vq_features
 
 

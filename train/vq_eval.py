@@ -17,7 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import motion, skeleton, vq, vq_quantizer
+from t2mjax.geometry import motion, skeleton
+from t2mjax import vq
+from t2mjax.nn import vq_quantizer
 from train import vq_objective
 
 

@@ -1,4 +1,4 @@
-"""What the body models see: 369-d clips in a root mode (t2mjax.motion.RootMode), normalised by stats of that mode.
+"""What the body models see: 369-d clips in a root mode (t2mjax.geometry.motion.RootMode), normalised by stats of that mode.
 
 Axis letters: T frames, C feature width (369), A active dims.
 A built dataset stores the absolute layout. In 'delta' mode (the published team's "local velocity" variant,
@@ -13,7 +13,7 @@ the dataset's ActiveDims; Mean, Std and ConstFill are recomputed over the conver
 import grain
 import numpy as np
 
-from t2mjax import motion
+from t2mjax.geometry import motion
 from t2mjax.data import stats as data_stats
 from t2mjax.data import transforms
 

@@ -15,7 +15,8 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import motion, vq
+from t2mjax.geometry import motion
+from t2mjax import vq
 
 RECONSTRUCTION_LOSSES = ("l1_smooth", "l1", "l2")
 # HumanML3D (J = 22) and KIT (J = 21): dims 4 : 4 + 3 (J - 1) are the root-relative joint positions.

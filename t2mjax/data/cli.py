@@ -7,7 +7,7 @@ import argparse
 import math
 import sys
 
-from t2mjax import argtypes
+from t2mjax.core import argtypes
 
 
 def _fraction(text):

@@ -13,7 +13,7 @@ import math
 import jax
 import numpy as np
 
-from t2mjax import motion, skeleton, smoothing
+from t2mjax.geometry import motion, skeleton, smoothing
 
 BATCH_SIZE = 16
 BAND_BYTES = 64 * 2**20  # cap on one level's x-update bands per batch (rows x T_pad x band width x 4 bytes)

@@ -12,7 +12,7 @@ import re
 
 import numpy as np
 
-from t2mjax import motion, skeleton
+from t2mjax.geometry import motion, skeleton
 
 J = skeleton.NUM_JOINTS
 AXIS_SIGNS = np.array([-1.0, 1.0, 1.0])  # the diagonal of M

@@ -9,7 +9,7 @@ rotations by slerp (the shorter arc). Target frames run from time 0 up to the la
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from t2mjax import bvh as bvh_io
+from t2mjax.files import bvh as bvh_io
 
 RATE_TOLERANCE = 1e-4  # relative: Frame Time is printed with 6-7 digits (0.0333333 s reads as 30.00003 fps)
 
@@ -38,7 +38,7 @@ def resample_local(local_rot_mats, local_offsets, fps, target_fps):
 
 
 def kinematics_at(parsed, target_fps):
-    """(joints [T', J, 3], global_rot_mats [T', J, 3, 3]) of a parsed BVH (t2mjax.bvh.parse_bvh) at target_fps,
+    """(joints [T', J, 3], global_rot_mats [T', J, 3, 3]) of a parsed BVH (t2mjax.files.bvh.parse_bvh) at target_fps,
     in the file's axes and units: its local transforms resampled, then chained."""
     local, offsets = bvh_io.local_transforms(parsed)
     local, offsets = resample_local(local, offsets, 1.0 / parsed.frame_time, target_fps)

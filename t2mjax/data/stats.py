@@ -10,7 +10,7 @@ output reads. docs/DATA.md says more.
 
 import numpy as np
 
-from t2mjax import motion
+from t2mjax.geometry import motion
 
 NUM_ACTIVE = 310
 REQUIRED_ACTIVE = (0, 2)  # root x, z: detect_root_mode reads their Std

@@ -10,7 +10,7 @@ seed and resumable from its iterator state.
 import grain
 import numpy as np
 
-from t2mjax import motion
+from t2mjax.geometry import motion
 
 
 def caption_for_window(segments, captions, start, frames, rng):

@@ -1,7 +1,7 @@
 """What the demo offers ready-made: validated captions, five preset constraint modes, trajectory shapes.
 
 Axis letters: K waypoints, S samples of a dense curve. Waypoint rows are (frame, x, z), metres, +Z forward,
-+X the character's left at heading 0 (t2mjax.render's convention), sorted by frame.
++X the character's left at heading 0 (t2mjax.files.render's convention), sorted by frame.
 
 Presets are drawn from a real clip's root path (assets/preset_root_path.npy, a slow forward walk; see the .md
 beside it), sampled the way the controller's training data samples waypoints (train/waypoints.py), but

@@ -11,7 +11,7 @@ Axis letters: T frames, J joints (30), K waypoints. Scene node names:
 
 import numpy as np
 
-from t2mjax import skeleton
+from t2mjax.geometry import skeleton
 
 PRESET_RED = (220, 38, 38)
 MANUAL_GREEN = (34, 170, 68)

@@ -2,13 +2,13 @@
 (what `t2mjax demo` calls: start, then wait for Ctrl-C).
 
 Without a bundle the demo runs on the synthetic bundle (t2mjax.demo.synthetic) and says so on screen; a bundle
-with a card (t2mjax.default_model.summary) shows the card's summary instead.
+with a card (t2mjax.persistence.default_model.summary) shows the card's summary instead.
 """
 
 import signal
 import threading
 
-from t2mjax import default_model
+from t2mjax.persistence import default_model
 from t2mjax.demo import synthetic
 
 DEFAULT_HOST = "127.0.0.1"
@@ -18,7 +18,7 @@ DEFAULT_PORT = 8081  # the published demo's port
 def load_engine(bundle_dir=None, log=print, cache=None):
     """(DemoEngine, label shown on screen); bundle_dir None -> the synthetic bundle (built under `cache`)."""
     from t2mjax.demo import session
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
 
     is_synthetic = bundle_dir is None
     path = synthetic.synthetic_bundle(cache, log=log) if is_synthetic else bundle_dir

@@ -1,4 +1,4 @@
-"""The demo's generation calls on top of t2mjax.engine.Engine: one clip, a clip longer than the engine's
+"""The demo's generation calls on top of t2mjax.runtime.engine.Engine: one clip, a clip longer than the engine's
 horizon, and "continue from frame F" with a new path or caption; plus the clip's exports.
 
 Axis letters: T frames, J joints (30), K waypoints. Waypoint rows are (frame, x, z) on the demo's timeline.
@@ -24,8 +24,8 @@ import pathlib
 import jax
 import numpy as np
 
-from t2mjax import constraints as constraints_lib
-from t2mjax import motion, skeleton
+from t2mjax.geometry import constraints as constraints_lib
+from t2mjax.geometry import motion, skeleton
 
 PATH_CONTROLLER = "controller"
 PATH_MODEL = "model"
@@ -125,7 +125,7 @@ def joints_of(features):
 
 class DemoEngine:
     """Wraps an Engine for the demo. `synthetic` marks a bundle of random weights, `summary` is the bundle card's
-    one-line description (t2mjax.default_model.summary), `cleanup` pins the stance feet of controlled segments."""
+    one-line description (t2mjax.persistence.default_model.summary), `cleanup` pins the stance feet of controlled segments."""
 
     def __init__(self, engine, synthetic=False, summary=None):
         self.engine = engine
@@ -317,7 +317,7 @@ EXPORT_KINDS = ("npz", "bvh", "mp4")
 
 
 def export_clip(clip, kind, out_path):
-    """Write the clip as .npz (arrays + segments), .bvh (t2mjax.bvh) or .mp4 (t2mjax.render); returns
+    """Write the clip as .npz (arrays + segments), .bvh (t2mjax.files.bvh) or .mp4 (t2mjax.files.render); returns
     (path, message). The npz keys are the ones `t2mjax render` reads (joints, path, waypoints, fps)."""
     if kind not in EXPORT_KINDS:
         raise ValueError(f"kind: must be one of {EXPORT_KINDS}, got {kind!r}")
@@ -333,12 +333,12 @@ def export_clip(clip, kind, out_path):
         staging.replace(out_path)
         return out_path, f"{out_path.name}: {clip.num_frames} frames, {len(clip.segments)} segment(s)"
     if kind == "bvh":
-        from t2mjax import outputs
+        from t2mjax.runtime import outputs
 
         deviation = outputs.write_bvh_for(out_path, clip.features, clip.joints, fps=clip.fps)
         return out_path, (f"{out_path.name}: rotation-driven pose, {deviation:.3g} m from the generated joint "
                           f"positions")
-    from t2mjax import render
+    from t2mjax.files import render
 
     controller = clip.path if clip.path_kind == PATH_CONTROLLER else None
     render.render_clip(clip.joints, path=clip.joints[:, skeleton.PELVIS, [0, 2]], waypoints=clip.waypoints,

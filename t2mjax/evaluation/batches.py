@@ -3,7 +3,7 @@
 Axis letters: B rows (cases, padded), F frames (the frame bucket), K waypoint rows (K = F: a case constrains
 at most every frame).
 
-Cases are grouped by t2mjax.buckets.frame_bucket of their length; a bucket's cases run in chunks of the same
+Cases are grouped by t2mjax.core.buckets.frame_bucket of their length; a bucket's cases run in chunks of the same
 padded row count (a power of two up to batch_size), so no case of a bucket compiles anything new.
 """
 
@@ -11,7 +11,7 @@ import dataclasses
 
 import numpy as np
 
-from t2mjax import buckets
+from t2mjax.core import buckets
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Body fidelity by the trained evaluator (t2mjax/motion_evaluator.py): accuracy, FID, diversity, multimodality.
+"""Body fidelity by the trained evaluator (t2mjax/nn/motion_evaluator.py): accuracy, FID, diversity, multimodality.
 
 Axis letters: N motions, E embedding.
 
@@ -19,17 +19,18 @@ import pathlib
 import jax
 import numpy as np
 
-from t2mjax import components, motion_evaluator
+from t2mjax.persistence import components
+from t2mjax.nn import motion_evaluator
 from t2mjax.evaluation import labels as labels_io
 
-DEFAULT_EVALUATOR = "motion-evaluator"  # under t2mjax/models/
+DEFAULT_EVALUATOR = "motion-evaluator"  # under t2mjax/weights/
 DIVERSITY_PAIRS = 200
 MULTIMODALITY_PAIRS = 20
 CHUNK = 256  # windows per jitted call
 
 
 def default_path():
-    return pathlib.Path(__file__).resolve().parents[1] / "models" / DEFAULT_EVALUATOR
+    return pathlib.Path(__file__).resolve().parents[1] / "weights" / DEFAULT_EVALUATOR
 
 
 def load(directory=None):

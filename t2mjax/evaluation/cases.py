@@ -24,7 +24,7 @@ import zlib
 
 import numpy as np
 
-from t2mjax import constraints as constraints_io
+from t2mjax.geometry import constraints as constraints_io
 from t2mjax.evaluation import modes as modes_io
 
 FORMAT = "t2mjax.eval-cases"

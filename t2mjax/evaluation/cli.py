@@ -12,7 +12,7 @@ import pathlib
 import shlex
 import sys
 
-from t2mjax import argtypes
+from t2mjax.core import argtypes
 
 # The names of t2mjax.evaluation.systems.SYSTEMS and .modes.MODES, here so that the parser imports neither.
 SYSTEM_NAMES = ("gt", "recompose-gt", "controller", "naive", "engine")
@@ -52,8 +52,8 @@ def _open_dataset(args, out, progress):
 
 def _text_encoder(bundle_dir):
     """The CLIP text tower or MiniLM encoder of a bundle, for a controller trained on its caption features."""
-    from t2mjax import bundle as bundle_io
-    from t2mjax.captions import bundle_encoder
+    from t2mjax.persistence import bundle as bundle_io
+    from t2mjax.text.captions import bundle_encoder
 
     return bundle_encoder(bundle_io.load_bundle(bundle_dir))
 
@@ -105,8 +105,8 @@ def run_eval(args):
     controller = runner.load_controller(args.controller) if args.controller else None
     engine = None
     if "engine" in args.systems:
-        from t2mjax import default_model
-        from t2mjax.engine import Engine
+        from t2mjax.persistence import default_model
+        from t2mjax.runtime.engine import Engine
 
         engine = Engine.load(default_model.resolve(args.bundle))  # no --bundle: $T2MJAX_BUNDLE or t2mjax-small
     text_encoder = None
@@ -185,7 +185,7 @@ def add_eval_commands(subparsers):
                              "drawing new ones")
     parser.add_argument("--cases-only", action="store_true", help="write the cases and stop")
     parser.add_argument("--cleanup", action="store_true",
-                        help="also score every system after the foot-contact cleanup (t2mjax.cleanup)")
+                        help="also score every system after the foot-contact cleanup (t2mjax.geometry.cleanup)")
     parser.add_argument("--refine-steps", type=argtypes.positive_int, default=0,
                         help="also score the engine's clips after Engine.refine with this many steps (docs/REFINE.md)")
     parser.add_argument("--batch-size", type=argtypes.positive_int, default=128,

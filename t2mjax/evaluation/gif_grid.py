@@ -11,7 +11,8 @@ import pathlib
 
 import numpy as np
 
-from t2mjax import motion, render
+from t2mjax.geometry import motion
+from t2mjax.files import render
 
 GIF_SECONDS = 4.0
 FRAME_STEP = 2  # every other frame: 15 fps

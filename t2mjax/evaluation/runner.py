@@ -17,8 +17,9 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from t2mjax import caption_features, components
-from t2mjax import cleanup as cleanup_io
+from t2mjax.text import caption_features
+from t2mjax.persistence import components
+from t2mjax.geometry import cleanup as cleanup_io
 from t2mjax.evaluation import batches, cases as cases_io, scoring, systems
 
 CLEANUP_SUFFIX = "+cleanup"
@@ -46,7 +47,7 @@ class Controller:
 
 
 def load_controller(directory):
-    """A controller component directory (t2mjax.components) -> Controller; its caption-feature kind checked."""
+    """A controller component directory (t2mjax.persistence.components) -> Controller; its caption-feature kind checked."""
     component = components.load(directory, kind="controller")
     caption_features.feature_kind(component.meta, f"controller {directory}")
     return Controller(component.variables, component.config, component.meta, component.path)
@@ -157,8 +158,8 @@ def _system_outputs(name, chunk, arrays, cases, captions, controller, engine, fp
 def evaluate(cases, dataset, system_names, controller=None, engine=None, text_encoder=None, cleanup=False,
              batch_size=DEFAULT_BATCH_SIZE, bucket_limit=None, progress=True, refine_steps=0, collect=None):
     """Score `system_names` on `cases` of `dataset` (a MotionDataset); with cleanup, each also after
-    t2mjax.cleanup.cleanup ("<system>+cleanup"). controller: a Controller (load_controller) for controller and
-    naive; engine: a t2mjax.engine.Engine for engine; text_encoder: a CaptionEncoder for a controller with CLIP
+    t2mjax.geometry.cleanup.cleanup ("<system>+cleanup"). controller: a Controller (load_controller) for controller and
+    naive; engine: a t2mjax.runtime.engine.Engine for engine; text_encoder: a CaptionEncoder for a controller with CLIP
     caption features (default: the engine's). bucket_limit: the largest frame bucket (default: the longest case
     rounded up to the frame buckets). refine_steps > 0: the engine's clips also after Engine.refine with that many
     steps ("engine+refine", and "engine+refine+cleanup" with cleanup). collect: called as collect(variant, case

@@ -9,7 +9,7 @@ valid frames only (Kimodo's length rule), so that held frames, which do not move
 
 import jax.numpy as jnp
 
-from t2mjax import metrics, motion
+from t2mjax.geometry import metrics, motion
 
 # name -> (table label, format); the order of the report's columns.
 METRICS = {

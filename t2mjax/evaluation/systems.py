@@ -7,7 +7,7 @@ Axis letters: B rows, F frames (bucket; each row's own T <= F), K waypoints, C c
   recompose's ceiling;
 - controller: the controller's rollout through the case's targets, with the window's body recomposed onto it;
 - naive: the same path and facing with the body placed frame by frame (tau = t, no A-warp);
-- engine: the whole pipeline (t2mjax.engine), run by the runner, not here.
+- engine: the whole pipeline (t2mjax.runtime.engine), run by the runner, not here.
 Frames from a row's valid length on hold its last valid frame (warp.place's rule), as the engine's clips do.
 Pure and jittable: the runner jits `outputs` with the system name, the controller config and fps static.
 """
@@ -17,7 +17,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from t2mjax import angles, motion, warp
+from t2mjax.geometry import angles, motion
+from t2mjax import warp
 from t2mjax import controller as ctrl
 
 SYSTEMS = ("gt", "recompose-gt", "controller", "naive", "engine")

@@ -3,13 +3,13 @@
 import argparse
 import pathlib
 
-from t2mjax import argtypes
+from t2mjax.core import argtypes
 
 FORMATS = ("onnx", "stablehlo")
 
 
 def _waypoints(text):
-    from t2mjax import constraints
+    from t2mjax.geometry import constraints
 
     try:
         return constraints.parse_waypoints(text)
@@ -42,10 +42,10 @@ def add_export_command(subparsers):
 def run_export(args):
     import jax
 
-    from t2mjax.engine import Engine
+    from t2mjax.runtime.engine import Engine
     from t2mjax.export import request
 
-    from t2mjax import staged_files
+    from t2mjax.core import staged_files
 
     if args.path is not None and args.caption is None:
         args.command_parser.error("--path: give --caption too (the request file needs both)")

@@ -14,7 +14,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from t2mjax import gpt, kv_cache, motion, pipeline
+from t2mjax import gpt
+from t2mjax.nn import kv_cache
+from t2mjax.geometry import motion
+from t2mjax.runtime import pipeline
 from t2mjax.export import draw as draw_lib
 from t2mjax.export.stablehlo import frame_buckets, waypoint_buckets
 

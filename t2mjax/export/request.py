@@ -9,8 +9,8 @@ import dataclasses
 
 import numpy as np
 
-from t2mjax import requests
-from t2mjax.captions import features_of
+from t2mjax.runtime import requests
+from t2mjax.text.captions import features_of
 
 REQUEST_FIELDS = ("caption", "waypoints", "mask", "T", "keys", "controller_caption")
 

@@ -14,7 +14,8 @@ import jax
 import numpy as np
 from jax import export
 
-from t2mjax import buckets, pipeline
+from t2mjax.core import buckets
+from t2mjax.runtime import pipeline
 from t2mjax.export.request import REQUEST_FIELDS
 
 FORMAT = "t2mjax-stablehlo-1"

@@ -1,9 +1,9 @@
 """Tiny configs of every component, in one place: same structure as the released ones, small enough for tests."""
 
-from t2mjax.clip import CLIPTextConfig
+from t2mjax.text.clip import CLIPTextConfig
 from t2mjax.controller import ControllerConfig
 from t2mjax.gpt import GPTConfig
-from t2mjax.minilm import MiniLMConfig
+from t2mjax.text.minilm import MiniLMConfig
 from t2mjax.vq import VQConfig
 
 

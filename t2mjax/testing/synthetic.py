@@ -11,8 +11,10 @@ import pathlib
 import jax
 import numpy as np
 
-from t2mjax import bundle, clip, components, motion, skeleton, tokenizer
-from t2mjax.angles import FACE_SIGN
+from t2mjax.persistence import bundle, components
+from t2mjax.text import clip, tokenizer
+from t2mjax.geometry import motion, skeleton
+from t2mjax.geometry.angles import FACE_SIGN
 from t2mjax.controller import ControllerConfig
 from t2mjax.gpt import SEED_CONFIG, GPTConfig
 from t2mjax.vq import VQConfig
@@ -99,6 +101,6 @@ def synthetic_parts(size="tiny", seed=0):
 
 
 def build_synthetic_bundle(directory, size="tiny", seed=0, force=False):
-    """Write a synthetic bundle to `directory`; returns the loaded t2mjax.bundle.Bundle."""
+    """Write a synthetic bundle to `directory`; returns the loaded t2mjax.persistence.bundle.Bundle."""
     layout = {"root_mode": "absolute", "face_sign": FACE_SIGN, "fps": 30.0}
     return bundle.save_bundle(directory, synthetic_parts(size, seed), synthetic_stats(), layout, {}, force=force)

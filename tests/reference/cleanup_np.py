@@ -1,6 +1,6 @@
 """Independent numpy reference of the cleanup's pin targets (docs/CLEANUP.md), one clip, span by span.
 
-Written from the definition with explicit loops over spans, not from t2mjax.cleanup:
+Written from the definition with explicit loops over spans, not from t2mjax.geometry.cleanup:
 - a span is a maximal run of frames with contact > 0.5 (frames from valid_len on are ignored);
 - its pinned frames are the span, the frame after it, and, for a one-frame span on the last valid frame, the
   frame before it unless that frame already follows an earlier span (velocities are forward differences and

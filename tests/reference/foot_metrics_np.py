@@ -1,5 +1,5 @@
 """Numpy foot metrics for one clip, written from ../shared/docs/MOTION_FORMAT.md ("Metrics"), for tests that
-score many clips of different lengths (t2mjax.metrics would compile once per length).
+score many clips of different lengths (t2mjax.geometry.metrics would compile once per length).
 
 Velocities: fps x (p[t+1] - p[t]), the last frame copying the previous one; foot joints LeftFoot,
 LeftToeBase, RightFoot, RightToeBase (24, 25, 28, 29); contacts above 0.5 count as predicted.

@@ -48,7 +48,7 @@ def _vocabulary(cfg_dir):
 
 
 def hips_offset(parsed):
-    """The Hips joint's OFFSET (file units) of a parsed BVH (t2mjax.bvh.ParsedBvh), or None when it has no Hips."""
+    """The Hips joint's OFFSET (file units) of a parsed BVH (t2mjax.files.bvh.ParsedBvh), or None when it has no Hips."""
     if HIPS not in parsed.names:
         return None
     return [float(value) for value in parsed.offsets[parsed.names.index(HIPS)]]

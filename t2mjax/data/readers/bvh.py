@@ -1,4 +1,4 @@
-"""BVH files, captions in sidecars: SOMA-30 files (as t2mjax.bvh writes them, or any BVH of the same skeleton)
+"""BVH files, captions in sidecars: SOMA-30 files (as t2mjax.files.bvh writes them, or any BVH of the same skeleton)
 and, through t2mjax.data.retarget, files of any rig a skeleton map covers.
 
 Axis letters: T frames, J joints (30).
@@ -11,7 +11,7 @@ Global rotations are the products of the local ones along the chain. Any other f
 
 import numpy as np
 
-from t2mjax import skeleton
+from t2mjax.geometry import skeleton
 from t2mjax.data import records, resample, retarget
 from t2mjax.data.readers import checks, kimodo
 

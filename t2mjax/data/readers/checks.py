@@ -9,12 +9,12 @@ import zipfile
 
 import numpy as np
 
-from t2mjax import bvh as bvh_io
-from t2mjax import skeleton
+from t2mjax.files import bvh as bvh_io
+from t2mjax.geometry import skeleton
 from t2mjax.data import records, resample
 
 J = skeleton.NUM_JOINTS
-ROTATION_TOLERANCE = 1e-3  # max |R^T R - I|, as t2mjax.bvh accepts
+ROTATION_TOLERANCE = 1e-3  # max |R^T R - I|, as t2mjax.files.bvh accepts
 # Multi-prompt durations are seconds; their frame boundaries may round one frame off the clip's length.
 SEGMENT_FRAME_SLACK = 1
 
@@ -29,7 +29,7 @@ def load_npz(path):
 
 
 def load_bvh(path):
-    """A BVH file parsed (t2mjax.bvh.ParsedBvh; UNREADABLE when it cannot be read or parsed)."""
+    """A BVH file parsed (t2mjax.files.bvh.ParsedBvh; UNREADABLE when it cannot be read or parsed)."""
     try:
         return bvh_io.parse_bvh(path)
     except (OSError, UnicodeDecodeError, ValueError) as error:
@@ -170,7 +170,7 @@ def sidecar_files(path):
 
 
 def check_bvh_motion(parsed, where, min_fps):
-    """A parsed BVH's MOTION (t2mjax.bvh.ParsedBvh): enough frames, a usable Frame Time, finite values."""
+    """A parsed BVH's MOTION (t2mjax.files.bvh.ParsedBvh): enough frames, a usable Frame Time, finite values."""
     check_frames(len(parsed.motion), where)
     frame_time = parsed.frame_time
     if not (np.isfinite(frame_time) and frame_time > 0):

@@ -14,8 +14,8 @@ rotation is then R_soma[j] = R_source[j] @ Q[j]^T: the source's rotation away fr
 
 import numpy as np
 
-from t2mjax import bvh as bvh_io
-from t2mjax import skeleton
+from t2mjax.files import bvh as bvh_io
+from t2mjax.geometry import skeleton
 
 PARALLEL = 1e-3  # |sin| of the angle below which two directions cannot fix a twist
 

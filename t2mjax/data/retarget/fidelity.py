@@ -7,7 +7,7 @@ two source joints that drive them. Directions are compared, not lengths: SOMA-30
 
 import numpy as np
 
-from t2mjax import angles, motion, skeleton
+from t2mjax.geometry import angles, motion, skeleton
 
 
 def source_on_soma(source_joints, names, skeleton_map):

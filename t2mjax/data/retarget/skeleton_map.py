@@ -18,7 +18,7 @@ import pathlib
 
 import numpy as np
 
-from t2mjax import skeleton
+from t2mjax.geometry import skeleton
 from t2mjax.data import records
 
 FORMAT, VERSION = "t2mjax-skeleton-map", 1

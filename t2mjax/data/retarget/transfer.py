@@ -10,8 +10,8 @@ then grounding.
 
 import numpy as np
 
-from t2mjax import bvh as bvh_io
-from t2mjax import skeleton
+from t2mjax.files import bvh as bvh_io
+from t2mjax.geometry import skeleton
 from t2mjax.data import resample
 from t2mjax.data.retarget import alignment, skeleton_map as maps
 
@@ -78,8 +78,8 @@ def soma_rotations(skeleton_map, source_world, names, alignment_by_joint):
 
 
 def soma_joints(global_rot_mats, pelvis):
-    """posed_joints [T, 30, 3]: forward kinematics of SOMA-30's rest offsets (t2mjax.kinematics' convention), in
-    numpy through t2mjax.bvh's chain, so that clips of every length share one code path without compiling."""
+    """posed_joints [T, 30, 3]: forward kinematics of SOMA-30's rest offsets (t2mjax.geometry.kinematics' convention), in
+    numpy through t2mjax.files.bvh's chain, so that clips of every length share one code path without compiling."""
     parents = np.array(skeleton.PARENTS)
     local = np.concatenate([global_rot_mats[:, :1], np.swapaxes(global_rot_mats[:, parents[1:]], -1, -2)
                             @ global_rot_mats[:, 1:]], axis=1)

@@ -1,0 +1,1 @@
+"""Clip files: BVH export and re-import, mp4/gif rendering, the ffmpeg pipe."""

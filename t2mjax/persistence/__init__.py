@@ -1,0 +1,1 @@
+"""Persistence: orbax checkpoints, the component format, bundles and their assembly, the packaged default model."""

@@ -1,0 +1,1 @@
+"""Text encoders and caption features: CLIP and MiniLM towers, their tokenizers, the cached caption features, the text table."""

@@ -1,0 +1,116 @@
+"""Caption features for the engine: text-encoder features (CLIP's or MiniLM's) cached by caption text, or features
+given directly."""
+
+import zlib
+
+import numpy as np
+
+from t2mjax.core import buckets
+from t2mjax.text import clip, minilm, tokenizer
+
+
+# New captions are encoded in chunks of this many rows, always padded to it and grouped by their own context
+# bucket: a caption's feature is then the same bits whatever captions it was encoded with (row results of a
+# fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its batch mates.
+CHUNK = 1
+
+
+class CaptionEncoder:
+    """The bundle's CLIP text tower behind a cache (a caption is encoded once per engine)."""
+
+    def __init__(self, variables, cfg):
+        self.variables, self.cfg = variables, cfg
+        self._cache = {}
+        self.hits = 0
+        self.misses = 0
+
+    @property
+    def width(self):
+        return self.cfg.embed_dim
+
+    def encode(self, captions):
+        """Features float32 [B, C] (CLIP's are not normalised) of non-empty caption strings."""
+        missing = list(dict.fromkeys(c for c in captions if c not in self._cache))
+        self.hits += len(captions) - len(missing)  # a caption repeated within one call is encoded once
+        self.misses += len(missing)
+        if missing:
+            self._encode_new(missing)
+        return np.stack([self._cache[c] for c in captions])
+
+    def _encode_new(self, missing):
+        """Encode the captions `missing` into the cache."""
+        ids = tokenizer.tokenize(missing)
+        groups = {}
+        for row, last in enumerate(np.argmax(ids, axis=-1)):
+            groups.setdefault(buckets.context_bucket(int(last), self.cfg.context_length), []).append(row)
+        for rows in groups.values():
+            for start in range(0, len(rows), CHUNK):
+                chunk = rows[start:start + CHUNK]
+                padded = ids[chunk + [chunk[0]] * (CHUNK - len(chunk))]
+                features = np.asarray(clip.encode_text(self.variables, self.cfg, padded), np.float32)
+                self._cache.update((missing[row], features[index]) for index, row in enumerate(chunk))
+
+
+class SentenceEncoder(CaptionEncoder):
+    """The bundle's MiniLM sentence encoder (t2mjax.text.minilm) behind the same cache: L2-normalised features."""
+
+    def __init__(self, variables, cfg, sentence_tokenizer):
+        super().__init__(variables, cfg)
+        self.tokenizer = sentence_tokenizer  # a t2mjax.text.sentence_tokenizer.SentenceTokenizer of the same component
+
+    @classmethod
+    def from_component(cls, variables, cfg, meta, where="minilm"):
+        """The encoder of a minilm component: its variables, config and meta (which holds the tokenizer)."""
+        from t2mjax.text.sentence_tokenizer import SentenceTokenizer
+
+        return cls(variables, cfg, SentenceTokenizer.from_meta(meta, cfg, where))
+
+    @property
+    def width(self):
+        return self.cfg.width
+
+    def _encode_new(self, missing):
+        # One caption per call, padded to its own length bucket: its feature is the same bits whatever it is
+        # encoded with (CHUNK's rule above).
+        ids_BN, mask_BN = self.tokenizer.tokenize(missing)
+        for row, caption in enumerate(missing):
+            features = minilm.encode_text(self.variables, self.cfg, ids_BN[row:row + 1], mask_BN[row:row + 1])
+            self._cache[caption] = np.asarray(features, np.float32)[0]
+
+
+def bundle_encoder(loaded):
+    """The encoder of a loaded bundle's (t2mjax.persistence.bundle.Bundle) CLIP tower or MiniLM component, whichever it holds;
+    ValueError when it has neither."""
+    if "minilm" in loaded.components:
+        component = loaded.components["minilm"]
+        return SentenceEncoder.from_component(component.variables, component.config, component.meta,
+                                              f"bundle {loaded.path}: components.minilm")
+    if "clip" in loaded.components:
+        return CaptionEncoder(loaded.variables("clip"), loaded.config("clip"))
+    raise ValueError(f"bundle {loaded.path}: no clip or minilm component (a text encoder) to encode captions with")
+
+
+def features_of(encoder, items):
+    """(features [B, C], names) from an encoder (CaptionEncoder, SentenceEncoder or text_table.TableEncoder):
+    strings are encoded (one call for all of them), arrays [C] or [1, C] are caption features used as they are (their name is "")."""
+    texts = [item for item in items if isinstance(item, str)]
+    encoded = iter(encoder.encode(texts)) if texts else iter(())
+    rows, names = [], []
+    for index, item in enumerate(items):
+        if isinstance(item, str):
+            rows.append(next(encoded))
+            names.append(item)
+            continue
+        feature = np.asarray(item, np.float32).reshape(-1)
+        if feature.shape != (encoder.width,) or not np.all(np.isfinite(feature)):
+            raise ValueError(f"captions[{index}]: a caption feature must be {encoder.width} finite numbers "
+                             f"(shape [{encoder.width}] or [1, {encoder.width}]), got shape {np.shape(item)}")
+        rows.append(feature)
+        names.append("")
+    return np.stack(rows), names
+
+def seeded_feature(text, dim=512):
+    """A fixed caption feature for a model trained without CLIP weights: standard normal [dim] float32 seeded by
+    the caption's whitespace-normalised text (crc32), so the same caption always gets the same vector."""
+    key = " ".join(text.split()).encode("utf-8")
+    return np.random.default_rng(zlib.crc32(key)).standard_normal(dim).astype(np.float32)
