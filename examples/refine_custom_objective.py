@@ -13,10 +13,9 @@ import argparse
 import jax
 import jax.numpy as jnp
 
-from t2mjax.geometry import constraints, skeleton
-from t2mjax.persistence import default_model
+import t2mjax
+from t2mjax.geometry import skeleton
 from t2mjax.runtime import objectives, refine
-from t2mjax.runtime.engine import Engine
 from t2mjax.core.numerics import masked_mean, safe_norm
 
 RIGHT_HAND = skeleton.JOINT_INDEX["RightHand"]
@@ -48,8 +47,8 @@ def main(argv=None):
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args(argv)
-    engine = Engine.load(default_model.resolve(args.bundle))
-    path = constraints.from_waypoints([(0, 0.0, 0.0), (args.frames - 1, 0.0, 3.0)])
+    engine = t2mjax.Engine.load(t2mjax.default_bundle(args.bundle))
+    path = t2mjax.from_waypoints([(0, 0.0, 0.0), (args.frames - 1, 0.0, 3.0)])
     clip = engine.generate(["a person walks forward"], [path], args.frames, jax.random.key(0), cleanup=False)[0]
     # The pelvis height joins the free inputs: nothing else can raise a hand.
     refined = engine.refine([clip], objectives=objectives.DEFAULT + CUSTOM, steps=args.steps,

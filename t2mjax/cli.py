@@ -28,6 +28,9 @@ DEFAULT_FRAMES = 200
 BUNDLE_ENV = "T2MJAX_BUNDLE"
 # Components with a trainer under train/; each trainer owns its own options (python -m train.NAME --help).
 TRAINABLE = ("controller", "vq", "gpt", "motion_evaluator")
+# train/ and convert/ import t2mjax, so t2mjax never imports them: `t2mjax train` and `t2mjax convert` call the
+# functions they register under these names in pyproject.toml ([project.entry-points."t2mjax.commands"]).
+COMMAND_ENTRY_POINTS = "t2mjax.commands"
 JOB_KEYS = {"caption", "waypoints", "frames", "seed", "name"}
 
 
@@ -130,8 +133,23 @@ def _library_function(module_name, function_name, command):
     return function
 
 
+def _registered_function(name, command):
+    """The function registered as `name` in the COMMAND_ENTRY_POINTS group, or say clearly why it cannot run."""
+    from importlib.metadata import entry_points
+
+    found = entry_points(group=COMMAND_ENTRY_POINTS, name=name)
+    if not found:
+        raise CommandUnavailable(f"t2mjax {command}: no {name!r} entry point in group {COMMAND_ENTRY_POINTS!r}; "
+                                 f"pyproject.toml declares them: reinstall t2mjax (pip install -e .)")
+    try:
+        return next(iter(found)).load()
+    except ModuleNotFoundError as error:
+        raise CommandUnavailable(f"t2mjax {command}: needs the Python package {error.name!r}, which is not "
+                                 f"installed") from None
+
+
 def run_convert(args):
-    build = _library_function("convert.build_bundle", "build_bundle", "convert")
+    build = _registered_function("convert", "convert")
     build(assets=args.assets, clip=args.clip, out=args.out, force=args.force,
           verify_md5=not getattr(args, "no_md5_check", False),  # setup's arguments have no --no-md5-check
           trusted=getattr(args, "trust_checkpoint", False))
@@ -218,7 +236,7 @@ def run_render(args):
 
 
 def run_train(args):
-    trainer = _library_function(f"train.{args.component}", "main", "train")
+    trainer = _registered_function(f"train-{args.component}", "train")
     try:
         return trainer(args.trainer_args)
     except KeyboardInterrupt as interrupt:  # train.loop.Interrupted says where the checkpoint is

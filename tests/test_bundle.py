@@ -208,7 +208,7 @@ def test_loading_never_needs_torch_or_transformers(saved):
 def test_the_demo_synthetic_bundle_is_built_and_runs_without_torch(tmp_path):
     code = ("import sys; sys.modules['torch'] = None; sys.modules['transformers'] = None\n"
             "import jax\n"
-            "from t2mjax import constraints\n"
+            "from t2mjax.geometry import constraints\n"
             "from t2mjax.demo import synthetic\n"
             "from t2mjax.runtime.engine import Engine\n"
             f"path = synthetic.synthetic_bundle({str(tmp_path)!r}, log=lambda message: None)\n"

@@ -93,7 +93,7 @@ def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp
     out = tmp_path / "four.npz"
     script = (
         "import json, sys, jax, numpy as np\n"
-        "from t2mjax import constraints\n"
+        "from t2mjax.geometry import constraints\n"
         "from t2mjax.runtime.engine import Engine\n"
         "assert len(jax.devices()) == 4, jax.devices()\n"
         "args = json.loads(sys.argv[1])\n"
