@@ -8,9 +8,12 @@ and coincident path points included). Heading conventions come from t2mjax.geome
 t2mjax.geometry.motion.
 """
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
+from t2mjax.core import numerics
 from t2mjax.geometry import angles, motion
 
 # Time term of the arc length (metres per frame): s + EPS_TIME * t is strictly increasing, so s_b is
@@ -42,7 +45,7 @@ def _check_frames(name, array, trailing, min_frames=2):
 def step_lengths(points):
     """Ground step lengths [..., T-1] of a path [..., T, 2], with the smooth floor of STEP_FLOOR."""
     steps = jnp.diff(points, axis=-2)
-    return jnp.sqrt(jnp.sum(steps * steps, axis=-1) + STEP_FLOOR * STEP_FLOOR) - STEP_FLOOR
+    return numerics.smooth_norm(steps, STEP_FLOOR) - STEP_FLOOR
 
 
 def arc_length(points, eps_time=EPS_TIME):
@@ -122,13 +125,54 @@ def resample(features, tau):
     contacts are interpolated, then thresholded at 0.5. tau is clamped to [0, Tb - 1].
     """
     root_xyz, heading, local, rotations, velocities, contacts = _resample_parts(features, tau)
-    theta = jnp.arctan2(heading[..., 1], heading[..., 0])
+    theta = angles.theta_from_cos_sin(heading)
     return motion.assemble(root_xyz, theta, local, rotations, velocities, contacts)
 
 
 def valid_length(s_body, s_ctrl):
     """Number of controller frames [...] whose distance s_c does not exceed the body's total travel (>= 1)."""
     return jnp.sum(s_ctrl <= s_body[..., -1:], axis=-1)
+
+
+def padded_valid_length(s_body_BF, s_ctrl_BT, frames_B, T_B):
+    """valid_length on padded rows [B]: measured against the body's real last frame frames_B - 1 (not its held
+    tail) and counting only frames before the row's own T (later ones are the bucket's padding); >= 1."""
+    s_end_B1 = jnp.take_along_axis(s_body_BF, frames_B[:, None] - 1, axis=1)
+    in_clip_BT = jnp.arange(s_ctrl_BT.shape[1])[None, :] < T_B[:, None]
+    return jnp.maximum(jnp.sum((s_ctrl_BT <= s_end_B1) & in_clip_BT, axis=1), 1).astype(jnp.int32)
+
+
+class RowPlacement(NamedTuple):
+    features: jax.Array  # [B, T, 369], frames from valid_len on held
+    valid_len: jax.Array  # [B] int32
+    tau: jax.Array  # [B, T] body time of every frame (not held)
+    s_body: jax.Array  # [B, F] the body's arc length
+    s_ctrl: jax.Array  # [B, T] the controller's arc length (shifted to start at the body's s at start_tau)
+
+
+def _arc_length_at(s_BF, frame_B):
+    """s [B, F] read at fractional frames [B] (linear between frames; exact on a frame)."""
+    lower_B = jnp.clip(jnp.floor(frame_B), 0, s_BF.shape[1] - 2).astype(jnp.int32)
+    frac_B = frame_B - lower_B
+    below = jnp.take_along_axis(s_BF, lower_B[:, None], axis=1)[:, 0]
+    above = jnp.take_along_axis(s_BF, lower_B[:, None] + 1, axis=1)[:, 0]
+    return (1.0 - frac_B) * below + frac_B * above
+
+
+def recompose_rows(body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B, fps, face_sign=angles.FACE_SIGN,
+                   start_tau_B=None):
+    """recompose's steps on padded rows, the one assembly the engine's passes, streaming and the evaluated systems
+    share: each row's body has frames_B real frames and its path T_B; with start_tau_B the recompose starts at
+    that body frame (the controller's arc length shifted by the body's there), so that tau[0] = start_tau."""
+    s_body_BF = arc_length(motion.root(body_BF_)[..., (0, 2)])
+    s_ctrl_BT = arc_length(P_BT2)
+    if start_tau_B is not None:
+        s_ctrl_BT = s_ctrl_BT + _arc_length_at(s_body_BF, start_tau_B)[:, None]
+    tau_BT = a_warp(s_body_BF, s_ctrl_BT)
+    target_BT = angles.theta_target(head_BT, delta_BT, face_sign)
+    valid_B = padded_valid_length(s_body_BF, s_ctrl_BT, frames_B, T_B)
+    features_BT_ = place(body_BF_, tau_BT, P_BT2, target_BT, valid_B, fps)
+    return RowPlacement(features_BT_, valid_B, tau_BT, s_body_BF, s_ctrl_BT)
 
 
 def place(body369, tau, P, theta_target, valid_len, fps=30.0):
@@ -146,7 +190,7 @@ def place(body369, tau, P, theta_target, valid_len, fps=30.0):
 
     # Yaw about the root: local positions are relative to the root's ground point, so rotating them (and the
     # global rotations) turns the body in place; the heading becomes theta_body + yaw = theta_target.
-    body_theta = jnp.arctan2(body_heading[..., 1], body_heading[..., 0])
+    body_theta = angles.theta_from_cos_sin(body_heading)
     yaw = motion.yaw_matrix(theta_target - body_theta)
     local = jnp.einsum("...ij,...kj->...ki", yaw, body_local)
     rotations = jnp.einsum("...ij,...kjl->...kil", yaw, body_rotations)

@@ -60,16 +60,10 @@ def controller_path(variables, cfg, caption_BC, waypoints_BK3, mask_BK, frames_B
 
 
 def recompose_on(body_BF, frames_B, P_BF2, head_BF, delta_BF, fps):
-    """warp.recompose's steps on padded rows: the valid length is measured against the body's real last frame
-    (frames_B - 1), not its held tail, and never exceeds T. Returns (features, valid_len)."""
-    s_body_BF = warp.arc_length(motion.root(body_BF)[..., (0, 2)])
-    s_ctrl_BF = warp.arc_length(P_BF2)
-    tau_BF = warp.a_warp(s_body_BF, s_ctrl_BF)
-    s_end_B1 = jnp.take_along_axis(s_body_BF, frames_B[:, None] - 1, axis=1)
-    in_case_BF = jnp.arange(body_BF.shape[1])[None, :] < frames_B[:, None]
-    valid_B = jnp.maximum(jnp.sum((s_ctrl_BF <= s_end_B1) & in_case_BF, axis=1), 1).astype(jnp.int32)
-    target_BF = angles.theta_target(head_BF, delta_BF)
-    return warp.place(body_BF, tau_BF, P_BF2, target_BF, valid_B, fps), valid_B
+    """warp.recompose's steps on padded rows (warp.recompose_rows, T = the case's frames): the valid length is
+    measured against the body's real last frame (frames_B - 1), not its held tail. Returns (features, valid_len)."""
+    placed = warp.recompose_rows(body_BF, frames_B, P_BF2, head_BF, delta_BF, frames_B, fps)
+    return placed.features, placed.valid_len
 
 
 def unwarped_on(body_BF, frames_B, P_BF2, head_BF, delta_BF, fps):

@@ -54,6 +54,11 @@ def psi_from_theta(theta):
     return jnp.pi / 2 - theta
 
 
+def theta_from_cos_sin(cos_sin):
+    """The 369 heading theta [...] stored as (cos theta, sin theta) [..., 2]."""
+    return jnp.arctan2(cos_sin[..., 1], cos_sin[..., 0])
+
+
 def facing_direction(theta):
     """Unit ground direction [..., 2] (x, z) = (sin theta, cos theta) a 369 heading faces."""
     return jnp.stack([jnp.sin(theta), jnp.cos(theta)], axis=-1)

@@ -14,6 +14,8 @@ the bend hint's tilt).
 
 import jax.numpy as jnp
 
+from t2mjax.core import numerics
+
 # Distances (m). A leg never straightens past its length minus REACH_MARGIN (the knee keeps ~2 cm of bend),
 # unless the clip's own leg already does.
 REACH_MARGIN = 1e-3
@@ -25,7 +27,7 @@ _NORM_FLOOR = 1e-12
 
 def norm(vectors):
     """|v| [...] over the last axis, with a tiny floor so that its gradient is finite at 0."""
-    return jnp.sqrt(jnp.sum(vectors * vectors, axis=-1) + _NORM_FLOOR * _NORM_FLOOR)
+    return numerics.smooth_norm(vectors, _NORM_FLOOR)
 
 
 def unit(vectors):

@@ -16,6 +16,7 @@ import enum
 import jax.numpy as jnp
 import numpy as np
 
+from t2mjax.core import numerics
 from t2mjax.geometry import angles, skeleton, smoothing
 
 NUM_FEATURES = 369
@@ -45,8 +46,7 @@ def root(features):
 def heading_angle(features):
     """Heading θ [..., T] in radians, from the stored (cos θ, sin θ)."""
     _check_features(features)
-    cos_sin = features[..., HEADING]
-    return jnp.arctan2(cos_sin[..., 1], cos_sin[..., 0])
+    return angles.theta_from_cos_sin(features[..., HEADING])
 
 
 def local_positions(features):
@@ -80,7 +80,7 @@ def features_to_joints(features):
 
 
 def _normalize(vectors, eps=1e-8):
-    return vectors / jnp.sqrt(jnp.sum(vectors * vectors, axis=-1, keepdims=True) + eps * eps)
+    return vectors / numerics.smooth_norm(vectors, eps, keepdims=True)
 
 
 def rot6d_to_matrix(rot6d):
@@ -379,7 +379,6 @@ def to_absolute(features, mode):
         return features
     features = jnp.asarray(features)
     ground = jnp.cumsum(features[..., (_ROOT_X, _ROOT_Z)], axis=-2)
-    cos_sin = features[..., HEADING]
-    theta = jnp.cumsum(jnp.arctan2(cos_sin[..., 1], cos_sin[..., 0]), axis=-1)
+    theta = jnp.cumsum(angles.theta_from_cos_sin(features[..., HEADING]), axis=-1)
     features = features.at[..., _ROOT_X].set(ground[..., 0]).at[..., _ROOT_Z].set(ground[..., 1])
     return features.at[..., HEADING].set(jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=-1))

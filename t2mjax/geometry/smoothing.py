@@ -17,6 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from t2mjax.core import numerics
+
 MARGIN = 0.06  # m, the published tube radius around the pelvis path
 ADMM_ITERATIONS = 500  # per resolution level, as published
 OVER_RELAXATION = 1.8
@@ -37,8 +39,8 @@ def second_difference_matrix(num_frames):
 def _project_to_tube(points, centres, radius):
     """Nearest point of the disc |q - centre| <= radius, per frame."""
     offset = points - centres
-    # The +tiny keeps the gradient of the norm finite at offset = 0.
-    length = jnp.sqrt(jnp.sum(offset * offset, axis=-1, keepdims=True) + 1e-12)
+    # The floor keeps the gradient of the norm finite at offset = 0.
+    length = numerics.smooth_norm(offset, 1e-6, keepdims=True)
     return centres + offset * jnp.minimum(1.0, radius / length)
 
 

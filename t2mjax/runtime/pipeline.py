@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from t2mjax.geometry import angles, kinematics, motion, skeleton
+from t2mjax.geometry import kinematics, motion, skeleton
 from t2mjax import gpt, vq, warp
 from t2mjax.nn import sampling
 from t2mjax import controller as ctrl
@@ -176,34 +176,13 @@ def controller_paths(spec, weights, request, start_B2=None, start_heading_B=None
     return jax.vmap(one)(request.controller_features(), request.waypoints, request.mask, request.T, *starts)
 
 
-def _arc_length_at(s_BF, frame_B):
-    """s [B, F] read at fractional frames [B] (linear between frames; exact on a frame)."""
-    lower_B = jnp.clip(jnp.floor(frame_B), 0, s_BF.shape[1] - 2).astype(jnp.int32)
-    frac_B = frame_B - lower_B
-    below = jnp.take_along_axis(s_BF, lower_B[:, None], axis=1)[:, 0]
-    above = jnp.take_along_axis(s_BF, lower_B[:, None] + 1, axis=1)[:, 0]
-    return (1.0 - frac_B) * below + frac_B * above
-
-
 def place_on_path(spec, body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B, start_tau_B):
-    """Recompose from body frame start_tau_B, then the valid length against the body's real end.
-
-    warp.recompose's steps (a_warp of the arc lengths, place), with the controller's arc length shifted by the
-    body's arc length at start_tau so that tau[0] = start_tau; for start 0 this is exactly warp.recompose.
-    Returns (features [B, T, 369], valid_len [B], tau [B, T]), frames from valid_len on held.
-    """
-    s_body_BF = warp.arc_length(motion.root(body_BF_)[..., (0, 2)])
-    s_ctrl_BT = warp.arc_length(P_BT2) + _arc_length_at(s_body_BF, start_tau_B)[:, None]
-    tau_BT = warp.a_warp(s_body_BF, s_ctrl_BT)
-    target_BT = angles.theta_target(head_BT, delta_BT, spec.face_sign)
-    # The body's held tail (past its last token) only adds time terms: the real end is frame frames_B - 1. Frames
-    # from T on are the bucket's padding: the valid length stops there, so no valid frame (not even the last
-    # one's velocity) depends on them.
-    s_end_B1 = jnp.take_along_axis(s_body_BF, frames_B[:, None] - 1, axis=1)
-    in_clip_BT = jnp.arange(spec.frames)[None, :] < T_B[:, None]
-    valid_B = jnp.maximum(jnp.sum((s_ctrl_BT <= s_end_B1) & in_clip_BT, axis=1), 1)
-    out_BT_ = warp.place(body_BF_, tau_BT, P_BT2, target_BT, valid_B, spec.fps)
-    return out_BT_, valid_B, hold_after(tau_BT, valid_B)
+    """Recompose from body frame start_tau_B (warp.recompose_rows; for start 0 exactly warp.recompose's steps),
+    the valid length against the body's real end. Returns (features [B, T, 369], valid_len [B], tau [B, T]),
+    frames from valid_len on held."""
+    placed = warp.recompose_rows(body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B, spec.fps, spec.face_sign,
+                                 start_tau_B)
+    return placed.features, placed.valid_len, hold_after(placed.tau, placed.valid_len)
 
 
 def _finish(spec, weights, ids_BN, lengths_B, paths, T_B, start_tau_B):

@@ -91,11 +91,11 @@ def _place(spec, frames, weights, body_BF_, frames_B, P_BT2, head_BT, delta_BT, 
     the arc lengths sum alike): what pipeline._finish computes, plus both arc lengths."""
     del weights
     body_BF_ = pipeline.finish_body(spec, body_BF_[:, :frames], frames_B)
-    start_B = jnp.zeros(frames_B.shape, jnp.float32)
-    features_BT_, valid_B, tau_BT = pipeline.place_on_path(spec, body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B,
-                                                           start_B)
-    s_body_BF = warp.arc_length(motion.root(body_BF_)[..., (0, 2)])
-    return features_BT_, motion.features_to_joints(features_BT_), valid_B, tau_BT, s_body_BF, warp.arc_length(P_BT2)
+    placed = warp.recompose_rows(body_BF_, frames_B, P_BT2, head_BT, delta_BT, T_B, spec.fps, spec.face_sign,
+                                 jnp.zeros(frames_B.shape, jnp.float32))
+    tau_BT = pipeline.hold_after(placed.tau, placed.valid_len)
+    return (placed.features, motion.features_to_joints(placed.features), placed.valid_len, tau_BT, placed.s_body,
+            placed.s_ctrl)
 
 
 def _prefix(spec, ids_BN, lengths_B):
