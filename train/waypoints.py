@@ -1,38 +1,13 @@
-"""Waypoints sampled from a ground-truth path in the five published modes.
+"""Waypoints sampled from a ground-truth path in the five published modes, for the controller's batches.
 
 Axis letters: B batch, T frames, K waypoints (padded, with a mask). Rows are (frame, x, z), sorted by frame.
-Every mode includes the frame-0 waypoint (the start; the controller starts there), and then:
-- single keyframe: one frame in [T/2, T-1];
-- multi keyframe: 2-4 distinct frames in [10, T-1];
-- sparse trajectory: every s frames, s in [20, 45], plus the last frame;
-- dense trajectory: every s frames, s in [4, 10], plus the last frame;
-- full trajectory: every frame.
+The modes and their frames are the benchmark's (t2mjax.evaluation.modes, docs/EVALUATION.md "Modes"), so the
+controller trains on what it is scored on.
 """
 
 import numpy as np
 
-MODES = ("single_keyframe", "multi_keyframe", "sparse_trajectory", "dense_trajectory", "full_trajectory")
-
-
-def sample_frames(rng, T, mode):
-    """Sorted distinct waypoint frames [n] (int) for one clip of T frames; always starts with 0."""
-    if T < 2:
-        raise ValueError(f"T: need at least 2 frames to sample waypoints, got {T}")
-    if mode == "single_keyframe":
-        later = [int(rng.integers(T // 2, T))]
-    elif mode == "multi_keyframe":
-        candidates = np.arange(min(10, T - 1), T)
-        count = min(len(candidates), int(rng.integers(2, 5)))
-        later = rng.choice(candidates, size=count, replace=False).tolist()
-    elif mode in ("sparse_trajectory", "dense_trajectory"):
-        low, high = (20, 45) if mode == "sparse_trajectory" else (4, 10)
-        stride = int(rng.integers(low, high + 1))
-        later = list(range(stride, T, stride)) + [T - 1]
-    elif mode == "full_trajectory":
-        later = list(range(1, T))
-    else:
-        raise ValueError(f"mode: unknown waypoint mode {mode!r}; expected one of {MODES}")
-    return np.array(sorted(set([0] + [int(f) for f in later if 0 < f < T])), np.int64)
+from t2mjax.evaluation.modes import MODES, sample_frames  # noqa: F401  (the trainer's names for them)
 
 
 def waypoints_from_path(path_T2, frames, max_waypoints):

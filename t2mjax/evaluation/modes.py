@@ -6,8 +6,8 @@ Every mode constrains frame 0 (the start, as Kimodo's own root2d examples do) an
 - sparse_trajectory: every s frames, s in [20, 45], plus the last frame;
 - dense_trajectory: every s frames, s in [4, 10], plus the last frame;
 - full_trajectory: every frame.
-The same definitions as the controller trainer's (train/waypoints.py), so the benchmark asks for what the
-controller was trained to follow.
+The controller trainer samples its waypoints from these same functions (train/waypoints.py), so the benchmark
+asks for what the controller was trained to follow.
 """
 
 import numpy as np
@@ -33,7 +33,7 @@ def check_modes(modes):
 def sample_frames(rng, T, mode):
     """Sorted distinct constrained frames (int64 [n], frame 0 first) of one clip of T >= 2 frames."""
     if T < 2:
-        raise ValueError(f"T: a case needs at least 2 frames, got {T}")
+        raise ValueError(f"T: waypoint modes need at least 2 frames, got {T}")
     if mode == "single_keyframe":
         later = [int(rng.integers(T // 2, T))]
     elif mode == "multi_keyframe":
