@@ -233,14 +233,8 @@ def save_bundle(directory, parts, stats, layout, sources, force=False):
 
 
 def _read_manifest(directory):
-    path = os.path.join(directory, MANIFEST)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{MANIFEST}: missing in {directory} (not a t2mjax bundle?)")
-    try:
-        with open(path) as stream:
-            manifest = json.load(stream)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{MANIFEST}: not valid JSON ({error})") from None
+    manifest = checkpoint.read_json(os.path.join(directory, MANIFEST), MANIFEST,
+                                    missing=f"{MANIFEST}: missing in {directory} (not a t2mjax bundle?)")
     if not isinstance(manifest, dict):
         raise ValueError(f"{MANIFEST}: must hold a JSON object")
     version = manifest.get("schema_version")

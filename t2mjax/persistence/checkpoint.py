@@ -7,6 +7,7 @@ a directory under the final name.
 
 import contextlib
 import hashlib
+import json
 import logging
 import os
 import shutil
@@ -15,6 +16,18 @@ import tempfile
 import jax
 import numpy as np
 import orbax.checkpoint as ocp
+
+
+def read_json(path, label, missing):
+    """The JSON value in `path` (a component.json, a manifest.json): FileNotFoundError(missing) when there is no
+    such file, a ValueError naming `label` when it is not valid JSON."""
+    if not os.path.isfile(path):
+        raise FileNotFoundError(missing)
+    try:
+        with open(path) as stream:
+            return json.load(stream)
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"{label}: not valid JSON ({error})") from None
 
 
 def tree_signature(tree):

@@ -86,13 +86,8 @@ def save(directory, kind, variables, cfg, meta=None, force=False):
 def read_description(directory, kind=None):
     """component.json of `directory`, with its fields checked; `kind` (optional) is the kind expected there."""
     path = os.path.join(directory, DESCRIPTION)
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"{directory}: no {DESCRIPTION} (not a t2mjax component directory)")
-    try:
-        with open(path) as handle:
-            description = json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"{path}: not valid JSON ({error})") from None
+    description = checkpoint.read_json(path, path, missing=f"{directory}: no {DESCRIPTION} (not a t2mjax component "
+                                                            f"directory)")
     if not isinstance(description, dict) or description.get("format") != FORMAT:
         raise ValueError(f"{path}: not a t2mjax component description (format must be {FORMAT!r})")
     if description.get("version") != VERSION:
