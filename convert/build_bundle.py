@@ -29,6 +29,7 @@ from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum, ver
 from t2mjax.persistence import bundle
 from t2mjax.geometry import motion
 from t2mjax.geometry.angles import FACE_SIGN
+from t2mjax.core import argtypes
 
 CONTROLLER_FILE = "ctrl_head_v18/ctrl_best.pth"
 GPT_FILE = "GPT_t2m_window_walkjog_v1/net_last.pth"
@@ -131,13 +132,12 @@ def main(argv=None):
     parser.add_argument("--no-md5-check", action="store_true", help="accept .pth files that are not the published ones")
     parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle the files fully (only for files you trust)")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         build_bundle(args.assets, args.clip, args.out, force=args.force, verify_md5=not args.no_md5_check,
                      trusted=args.trust_checkpoint)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    return 0
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ from convert.table import KeyConsumer
 from convert.torch_io import load_state_dict, md5sum
 from t2mjax.persistence import checkpoint, components
 from t2mjax.text.clip import CLIPTextConfig
+from t2mjax.core import argtypes
 
 # OpenAI publishes sha256s (in the download URL that clip.load checks), not md5s.
 KNOWN_SHA256 = {"ViT-B-32.pt": "40d365715913c9da98579312b702a82c18be219cc2a73407c4526f58eba950af"}
@@ -262,13 +263,12 @@ def main(argv=None):
     parser.add_argument("--heads", type=int, default=None, help="attention heads (default: width // 64)")
     parser.add_argument("--trust-checkpoint", action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         _, cfg = convert(args.checkpoint, args.out_dir, force=args.force, heads=args.heads, trusted=args.trust_checkpoint)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"wrote {args.out_dir}: {json.dumps(cfg.to_dict())}")
-    return 0
+        print(f"wrote {args.out_dir}: {json.dumps(cfg.to_dict())}")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
 from t2mjax.persistence import checkpoint, components
 from t2mjax import controller as ctrl
+from t2mjax.core import argtypes
 
 PUBLISHED_NAME = "ctrl_head_v18/ctrl_best.pth"
 # The published controller reads the CLIP caption feature (model card: "the CLIP caption feature"); so does the
@@ -115,14 +116,13 @@ def main(argv=None):
                         help="a ControllerConfig field the tensors do not carry (max_frames, fps, ...)")
     parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         cfg, params = convert(args.input, args.out_dir, args.force, args.wrapper_key, args.trust_checkpoint,
                               **_parse_fields(args.set))
-    except (ValueError, FileExistsError, FileNotFoundError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"wrote {args.out_dir}: {ctrl.num_parameters(params)} parameters, config {cfg.to_dict()}")
-    return 0
+        print(f"wrote {args.out_dir}: {ctrl.num_parameters(params)} parameters, config {cfg.to_dict()}")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ import numpy as np
 from convert.export_table import StateDictWriter, save_pth, split_dense
 from t2mjax.persistence import checkpoint
 from t2mjax import gpt
+from t2mjax.core import argtypes
 
 WRAPPER_KEY = "trans"
 POS_EMBEDDING = "trans_base.pos_embedding.weight"
@@ -78,7 +79,8 @@ def main(argv=None):
     parser.add_argument("--like", default=None, help=f"a T2M-GPT checkpoint to copy {POS_EMBEDDING} from")
     parser.add_argument("--force", action="store_true", help="overwrite `out`")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         loaded = components.load(args.component, kind="gpt")
         table = None
         if args.like is not None:
@@ -88,11 +90,9 @@ def main(argv=None):
             table = like[POS_EMBEDDING]
         state = state_dict(loaded.variables, loaded.config, table)
         path = save_pth(args.out, WRAPPER_KEY, state, force=args.force)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"{args.component} -> {path} ({len(state)} keys)")
-    return 0
+        print(f"{args.component} -> {path} ({len(state)} keys)")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import sys
 from convert.export_table import StateDictWriter, save_pth
 from t2mjax.persistence import checkpoint
 from t2mjax import vq
+from t2mjax.core import argtypes
 
 WRAPPER_KEY = "net"
 PREFIX = "vqvae."
@@ -63,15 +64,14 @@ def main(argv=None):
     parser.add_argument("out", help="the .pth file to write")
     parser.add_argument("--force", action="store_true", help="overwrite `out`")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         loaded = components.load(args.component, kind="vq")
         state = state_dict(loaded.variables, loaded.config)
         path = save_pth(args.out, WRAPPER_KEY, state, force=args.force)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"{args.component} -> {path} ({len(state)} keys)")
-    return 0
+        print(f"{args.component} -> {path} ({len(state)} keys)")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ from convert.table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
 from t2mjax.persistence import checkpoint, components
 from t2mjax import gpt
+from t2mjax.core import argtypes
 
 DEFAULT_HEADS = 8  # the published body GPT's model card: "4 layers / 512 d / 8 heads"
 SINUSOID_ATOL = 1e-5
@@ -173,17 +174,16 @@ def main(argv=None):
     parser.add_argument("--force", action="store_true", help="overwrite an existing conversion")
     parser.add_argument(TRUST_FLAG, action="store_true", help="unpickle fully (only for files you trust)")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         cfg, report = convert_file(args.checkpoint, args.out_dir, args.heads, args.config, args.force,
                                    args.trust_checkpoint)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(json.dumps({"config": cfg.to_dict(), "conversion": report}, indent=2))
-    if report["ignored_all_zero"]:
-        print(f"note: {len(report['ignored_all_zero'])} all-zero tensors outside the T2M layout were ignored",
-              file=sys.stderr)
-    return 0
+        print(json.dumps({"config": cfg.to_dict(), "conversion": report}, indent=2))
+        if report["ignored_all_zero"]:
+            print(f"note: {len(report['ignored_all_zero'])} all-zero tensors outside the T2M layout were ignored",
+                  file=sys.stderr)
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from convert import torch_io
 from convert.table import KeyConsumer
 from t2mjax.persistence import checkpoint, components
 from t2mjax import vq
+from t2mjax.core import argtypes
 
 PUBLISHED_NAME = "vqvae.pth"
 WRAPPER_KEY = "net"
@@ -127,23 +128,22 @@ def _parser():
 
 def main(argv=None):
     args = _parser().parse_args(argv)
-    try:
+
+    def run():
         variables, cfg, meta = convert_file(
             args.checkpoint, args.out_dir, force=args.force, required_md5=args.md5,
             check_published=not args.no_md5_check, trusted=args.trust_checkpoint,
             dilation_growth_rate=args.dilation_growth_rate,
             activation=args.activation, mu=args.mu,
         )
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    count = sum(int(np.prod(np.shape(leaf))) for leaf in jax.tree_util.tree_leaves(variables))
-    source = meta["source"]
-    status = f"the published {PUBLISHED_NAME}" if source["published"] else f"not the published {PUBLISHED_NAME}"
-    print(f"{args.checkpoint}: md5 {source['md5']} ({status})")
-    print(f"config: {json.dumps(cfg.to_dict())}")
-    print(f"{count:,} values (weights and codebook) -> {os.path.abspath(args.out_dir)}")
-    return 0
+        count = sum(int(np.prod(np.shape(leaf))) for leaf in jax.tree_util.tree_leaves(variables))
+        source = meta["source"]
+        status = f"the published {PUBLISHED_NAME}" if source["published"] else f"not the published {PUBLISHED_NAME}"
+        print(f"{args.checkpoint}: md5 {source['md5']} ({status})")
+        print(f"config: {json.dumps(cfg.to_dict())}")
+        print(f"{count:,} values (weights and codebook) -> {os.path.abspath(args.out_dir)}")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

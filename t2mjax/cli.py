@@ -472,6 +472,6 @@ def main(argv=None):
     except CommandUnavailable as error:
         print(error, file=sys.stderr)
         return 1
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
+    except argtypes.USER_ERRORS as error:
         print(f"t2mjax {args.command}: error: {error}", file=sys.stderr)
         return 1

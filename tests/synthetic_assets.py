@@ -29,6 +29,7 @@ import torch
 import transformers
 
 from t2mjax import gpt
+from t2mjax.core import argtypes
 from t2mjax.geometry import motion
 from tests.conftest import EXAMPLES
 from tests.reference import gpt as reference_gpt
@@ -173,13 +174,12 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--force", action="store_true", help="replace existing assets")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         paths = build_synthetic_assets(args.out_dir, args.size, args.seed, force=args.force)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
-    print(f"assets: {paths['assets']}\nclip: {paths['clip']}")
-    return 0
+        print(f"assets: {paths['assets']}\nclip: {paths['clip']}")
+
+    return argtypes.exit_status(run)
 
 
 if __name__ == "__main__":

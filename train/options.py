@@ -2,7 +2,8 @@
 
 import argparse
 
-from t2mjax.core.argtypes import positive_float, positive_int, seed_int
+from t2mjax.core.argtypes import (non_negative_float, non_negative_int, positive_float, positive_int,  # noqa: F401
+                                 probability, seed_int)
 from train import loop
 
 
@@ -22,33 +23,6 @@ def clip_names(text):
     if not names:
         raise argparse.ArgumentTypeError("must name at least one clip id")
     return names
-
-
-def non_negative_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return value
-
-
-def non_negative_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def probability(text):
-    value = non_negative_float(text)
-    if value > 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text!r}")
-    return value
 
 
 def add_run_options(parser):

@@ -12,6 +12,7 @@ import sys
 
 from t2mjax.persistence import components
 from t2mjax.text import text_table
+from t2mjax.core import argtypes
 
 
 def gpt_captions(gpt_dir):
@@ -40,13 +41,12 @@ def main(argv=None):
     parser.add_argument("--out", required=True, help="text component directory to create")
     parser.add_argument("--force", action="store_true", help="replace an existing directory")
     args = parser.parse_args(argv)
-    try:
+
+    def run():
         cfg = build(args.gpt, args.out, args.force)
-    except (ValueError, FileNotFoundError, FileExistsError) as error:
-        print(f"train.text_table: error: {error}", file=sys.stderr)
-        return 1
-    print(f"wrote {args.out}: {len(cfg.captions)} captions, width {cfg.width}")
-    return 0
+        print(f"wrote {args.out}: {len(cfg.captions)} captions, width {cfg.width}")
+
+    return argtypes.exit_status(run, "train.text_table: error")
 
 
 if __name__ == "__main__":

@@ -4,20 +4,9 @@ Argument parsing only at import (t2mjax --help stays free of jax); the run funct
 """
 
 import argparse
-import math
 import sys
 
 from t2mjax.core import argtypes
-
-
-def _fraction(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text!r}")
-    return value
 
 
 def run_build(args):
@@ -71,9 +60,9 @@ def add_data_commands(subparsers):
     build.add_argument("--out", required=True, help="dataset folder (created, or updated in place)")
     build.add_argument("--strict", action="store_true", help="fail instead of skipping a bad source")
     build.add_argument("--mirror", action="store_true", help="add a left/right mirrored copy of every SOMA clip")
-    build.add_argument("--val-fraction", type=_fraction, default=0.05,
+    build.add_argument("--val-fraction", type=argtypes.fraction, default=0.05,
                        help="share of clips put in val when the source gives no split (default 0.05)")
-    build.add_argument("--test-fraction", type=_fraction, default=0.05,
+    build.add_argument("--test-fraction", type=argtypes.fraction, default=0.05,
                        help="share of clips put in test when the source gives no split (default 0.05)")
     build.add_argument("--split", choices=("takes", "actors"), default="takes",
                        help="labelled corpus clips (Bandai-Namco-2): hold out a share of the takes of every "
