@@ -7,9 +7,10 @@ original does. `split_dense` undoes KeyConsumer.fused_linear.
 """
 
 import os
-import tempfile
 
 import numpy as np
+
+from t2mjax.core import staged_files
 
 
 class StateDictWriter:
@@ -57,12 +58,6 @@ def save_pth(path, wrapper_key, state, force=False):
     if os.path.exists(path) and not force:
         raise FileExistsError(f"{path}: already exists (pass --force to overwrite)")
     tensors = {key: torch.from_numpy(value.copy()) for key, value in state.items()}
-    handle, staging = tempfile.mkstemp(prefix=f".{os.path.basename(path)}-", dir=os.path.dirname(path))
-    os.close(handle)
-    try:
+    with staged_files.staged_file(path) as staging:
         torch.save({wrapper_key: tensors}, staging)
-        os.replace(staging, path)
-    finally:
-        if os.path.exists(staging):
-            os.remove(staging)
     return path

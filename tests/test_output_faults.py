@@ -99,7 +99,7 @@ def test_an_mp4_short_of_frames_is_refused(tmp_path, monkeypatch):
 
 def test_rendering_after_jax_started_prints_no_fork_warning(tmp_path):
     script = ("import jax.numpy as jnp, numpy as np, sys; jnp.zeros(3).block_until_ready(); "
-              "from tests.test_output_faults import walking_joints; from t2mjax import render; "
+              "from tests.test_output_faults import walking_joints; from t2mjax.files import render; "
               f"render.render_clip(walking_joints(), out={str(tmp_path / 'a.mp4')!r})")
     result = subprocess.run([sys.executable, "-W", "default", "-c", script], cwd=REPO, capture_output=True, text=True,
                             env=dict(os.environ, JAX_PLATFORMS="cpu"), timeout=300)
@@ -162,9 +162,27 @@ def test_a_file_that_appears_meanwhile_is_kept(tmp_path):
     assert final.read_bytes() == b"mine" and not staging.exists()
 
 
+def test_a_staged_file_is_whole_or_absent(tmp_path):
+    final = tmp_path / "index.json"
+    with pytest.raises(RuntimeError, match="disk full"):
+        with staged_files.staged_file(final) as staging:
+            staging.write_text("half")
+            raise RuntimeError("disk full")
+    assert list(tmp_path.iterdir()) == []
+    final.write_text("old")
+    with staged_files.staged_file(final) as staging:
+        staging.write_text("new")
+        assert final.read_text() == "old"  # the old file stays until the new one is whole
+    assert final.read_text() == "new" and [p.name for p in tmp_path.iterdir()] == ["index.json"]
+    with pytest.raises(FileExistsError, match="appeared while this run was writing it"):
+        with staged_files.staged_file(final, replace=False) as staging:
+            staging.write_text("newer")
+    assert final.read_text() == "new" and [p.name for p in tmp_path.iterdir()] == ["index.json"]
+
+
 def test_a_held_lock_is_refused_and_released_with_its_holder(tmp_path):
     target = tmp_path / "clip.npz"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from t2mjax import staged_files\n"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from t2mjax.core import staged_files\n"
                                "with staged_files.output_locks({'--out': sys.argv[1]}):\n"
                                "    print('held', flush=True); time.sleep(60)", str(target)],
                               cwd=REPO, stdout=subprocess.PIPE, text=True)

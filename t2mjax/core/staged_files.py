@@ -61,6 +61,19 @@ def commit(staging, final, replace=False):
         staging.unlink(missing_ok=True)
 
 
+@contextlib.contextmanager
+def staged_file(final, replace=True):
+    """Yield a staging path beside `final` to write the whole file to; on success `commit` gives it its final
+    name (replacing an old file unless replace=False), on failure it is removed."""
+    staging = staging_path(final)
+    try:
+        yield staging
+    except BaseException:
+        staging.unlink(missing_ok=True)
+        raise
+    commit(staging, final, replace)
+
+
 def lock_path(final):
     final = pathlib.Path(final)
     return final.with_name(f".{final.name}.lock")

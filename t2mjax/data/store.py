@@ -6,13 +6,12 @@ use; each clip's array is memory-mapped on first access, so a worker process tou
 """
 
 import json
-import os
 import pathlib
-import tempfile
 import threading
 
 import numpy as np
 
+from t2mjax.core import staged_files
 from t2mjax.data import records
 
 FORMAT = "t2mjax-motion-dataset"
@@ -27,12 +26,9 @@ _OPEN_LOCK = threading.Lock()
 
 
 def write_json_atomically(path, value):
-    path = pathlib.Path(path)
-    handle, staging = tempfile.mkstemp(prefix=f".{path.name}-", dir=path.parent)
-    with os.fdopen(handle, "w", encoding="utf-8") as stream:
+    with staged_files.staged_file(path) as staging, open(staging, "w", encoding="utf-8") as stream:
         json.dump(value, stream, indent=1, ensure_ascii=False)
         stream.write("\n")
-    os.replace(staging, path)
 
 
 def read_index(directory):

@@ -24,6 +24,7 @@ import pathlib
 import jax
 import numpy as np
 
+from t2mjax.core import staged_files
 from t2mjax.geometry import constraints as constraints_lib
 from t2mjax.geometry import motion, skeleton
 
@@ -324,13 +325,12 @@ def export_clip(clip, kind, out_path):
     out_path = pathlib.Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     if kind == "npz":
-        staging = out_path.with_name(f".{out_path.stem}.partial.npz")
         segments = [dataclasses.asdict(s) for s in clip.segments]
-        np.savez(staging, features=clip.features, joints=clip.joints, path=clip.path,
-                 path_kind=np.str_(clip.path_kind), waypoints=clip.waypoints.astype(np.float32),
-                 valid_len=np.int32(clip.valid_len), fps=np.float32(clip.fps),
-                 caption=np.str_(clip.segments[0].caption), segments=np.str_(json.dumps(segments)))
-        staging.replace(out_path)
+        with staged_files.staged_file(out_path) as staging:
+            np.savez(staging, features=clip.features, joints=clip.joints, path=clip.path,
+                     path_kind=np.str_(clip.path_kind), waypoints=clip.waypoints.astype(np.float32),
+                     valid_len=np.int32(clip.valid_len), fps=np.float32(clip.fps),
+                     caption=np.str_(clip.segments[0].caption), segments=np.str_(json.dumps(segments)))
         return out_path, f"{out_path.name}: {clip.num_frames} frames, {len(clip.segments)} segment(s)"
     if kind == "bvh":
         from t2mjax.runtime import outputs
