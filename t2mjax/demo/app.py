@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from t2mjax.demo import presets, scene, session
+from t2mjax.geometry import constraints
 
 FREE_TEXT = "(free text below)"
 SOURCE_PRESET = "preset"
@@ -29,10 +30,28 @@ NO_WAYPOINTS = "(no waypoints)"
 
 @dataclasses.dataclass(frozen=True)
 class Waypoint:
-    frame: int
-    x: float
-    z: float
+    """A root target (the library's record, so the demo checks it by the engine's rules) and where it came from
+    (SOURCE_PRESET or SOURCE_MANUAL)."""
+
+    target: constraints.Constraint
     source: str
+
+    @classmethod
+    def at(cls, frame, x, z, source):
+        target = constraints.Constraint(int(frame), constraints.JOINT_ROOT_XZ, constraints.ROOT_XZ, (x, z))
+        return cls(target, source)
+
+    @property
+    def frame(self):
+        return self.target.frame
+
+    @property
+    def x(self):
+        return self.target.value[0]
+
+    @property
+    def z(self):
+        return self.target.value[1]
 
     def label(self, index):
         return f"{index}: frame {self.frame} at ({self.x:.2f}, {self.z:.2f}) [{self.source}]"
@@ -191,7 +210,7 @@ class DemoApp:
             if existing.frame == frame:
                 raise ValueError(f"frame {frame}: already has a waypoint at ({existing.x:.2f}, {existing.z:.2f}); "
                                  f"remove it first (one target per frame)")
-        self._set_waypoints(self.waypoints + [Waypoint(int(frame), float(x), float(z), SOURCE_MANUAL)])
+        self._set_waypoints(self.waypoints + [Waypoint.at(frame, x, z, SOURCE_MANUAL)])
         self.say(f"added waypoint at frame {frame} ({x:.2f}, {z:.2f}); {len(self.waypoints)} in all")
 
     def remove_waypoint(self, index=None):
@@ -217,7 +236,7 @@ class DemoApp:
         if len(rows) > self.engine.max_waypoints:
             raise ValueError(f"preset {mode}: {len(rows)} waypoints is more than the controller's max_waypoints "
                              f"= {self.engine.max_waypoints}")
-        self._set_waypoints([Waypoint(int(f), float(x), float(z), SOURCE_PRESET) for f, x, z in rows])
+        self._set_waypoints([Waypoint.at(f, x, z, SOURCE_PRESET) for f, x, z in rows])
         self.say(f"preset **{mode}**: {len(rows)} waypoints over frames 0-{int(rows[-1, 0])}")
 
     def build_trajectory(self, shape=None, count=None, length=None, amplitude=None):
@@ -227,7 +246,7 @@ class DemoApp:
         length = float(self.length_input.value) if length is None else length
         amplitude = float(self.amplitude_input.value) if amplitude is None else amplitude
         rows = presets.trajectory_waypoints(shape, count, length, amplitude, self.frames())
-        self._set_waypoints([Waypoint(int(f), float(x), float(z), SOURCE_MANUAL) for f, x, z in rows])
+        self._set_waypoints([Waypoint.at(f, x, z, SOURCE_MANUAL) for f, x, z in rows])
         self.say(f"trajectory **{shape}**: {count} waypoints, {length:g} m, amplitude {amplitude:g} m")
 
     # ------------------------------------------------------------------ generation and playback
