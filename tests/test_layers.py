@@ -120,3 +120,11 @@ def test_train_and_convert_are_found_through_entry_points_not_imports():
     assert all(target.split(".")[0] in ("train", "convert") for target in declared.values())
     installed = {entry.name: entry.value for entry in entry_points(group=cli.COMMAND_ENTRY_POINTS)}
     assert installed == declared, "the installed metadata is stale: rerun scripts/setup.sh (pip install -e .)"
+
+
+def test_a_command_without_its_entry_point_says_what_to_do():
+    from t2mjax import cli
+
+    with pytest.raises(cli.CommandUnavailable, match=r"t2mjax train: no 'train-dancer' entry point in group "
+                                                     r"'t2mjax.commands'.*reinstall t2mjax"):
+        cli._registered_function("train-dancer", "train")
