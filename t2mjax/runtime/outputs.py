@@ -284,26 +284,13 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup
     return generate, render, complete, failed
 
 
-@dataclasses.dataclass(frozen=True)
-class BatchRun:
-    """What every job of one `t2mjax batch` run shares: where its files go and which it writes."""
-
-    out_dir: pathlib.Path
-    bundle: str  # bundle_fingerprint of the bundle the jobs run on
-    batch_size: int
-    mp4: bool
-    bvh: bool
-    force: bool
-    cleanup: bool
-
-
-def _write_job(job, result, run, fps):
+def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup, force=False):
     from t2mjax.files import render
 
-    outputs = _job_outputs(run.out_dir, job, run.mp4, run.bvh)
-    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, run.bundle, run.cleanup),
-              replace=run.force)
-    _render_job(job, outputs, fps, result.features, result.joints, render, run.force)
+    outputs = _job_outputs(out_dir, job, mp4, bvh)
+    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup),
+              replace=force)
+    _render_job(job, outputs, fps, result.features, result.joints, render, force)
 
 
 def _render_job(job, outputs, fps, features=None, joints=None, render=None, force=False):
@@ -344,12 +331,13 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
         report.skipped += [job["name"] for job in complete]
         report.failed += failed
         if to_generate or to_render:
-            run = BatchRun(out_dir, bundle, batch_size, mp4, bvh, force, cleanup)
-            _run_batch(bundle_dir, run, to_generate, to_render, report, progress)
+            _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
+                       report, progress)
     return report
 
 
-def _run_batch(bundle_dir, run, to_generate, to_render, report, progress):
+def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
+               progress):
     from tqdm import tqdm
 
     from t2mjax.runtime.engine import Engine
@@ -371,27 +359,27 @@ def _run_batch(bundle_dir, run, to_generate, to_render, report, progress):
     try:
         for job in to_render:
             try:
-                _render_job(job, _job_outputs(run.out_dir, job, run.mp4, run.bvh), engine.fps)
+                _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
             except (ValueError, OSError) as error:
                 report.failed.append((job["name"], str(error)))
                 continue
             report.done.append(job["name"])
         with tqdm(total=len(runnable), unit="clip", desc="t2mjax batch", disable=not progress) as bar:
             for members in groups.values():
-                for start in range(0, len(members), run.batch_size):
-                    chunk = members[start:start + run.batch_size]
-                    _run_chunk(engine, chunk, run, report)
+                for start in range(0, len(members), batch_size):
+                    chunk = members[start:start + batch_size]
+                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
                     bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
 
 
-def _run_chunk(engine, chunk, run, report):
+def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force=False):
     """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
     def generate(jobs):
         return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
                                [j["frames"] for j in jobs], [jax.random.PRNGKey(j["seed"]) for j in jobs],
-                               min_batch=run.batch_size, cleanup=run.cleanup)
+                               min_batch=batch_size, cleanup=cleanup)
 
     try:
         pairs = list(zip(chunk, generate(chunk)))
@@ -400,11 +388,11 @@ def _run_chunk(engine, chunk, run, report):
             report.failed.append((chunk[0]["name"], str(error)))
             return
         for job in chunk:
-            _run_chunk(engine, [job], run, report)
+            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
         return
     for job, result in pairs:
         try:
-            _write_job(job, result, run, engine.fps)
+            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force)
         except (ValueError, OSError) as error:
             report.failed.append((job["name"], str(error)))
             continue
