@@ -33,6 +33,7 @@ BODY_COLUMNS = {
     "style_accuracy": ("style acc", "{:.3f}", "high"),
 }
 HEAD_TO_HEAD = ("engine+cleanup", "engine+refine")
+TOGETHER = "engine+refine+cleanup"
 # The issue's must-shows: each refined variant against the same variant unrefined, and ground truth's skate.
 REFINED_AGAINST = {"engine+refine": "engine", "engine+refine+cleanup": "engine+cleanup"}
 TOLERANCE = 0.02  # "not worse than before (within 2 %)"
@@ -105,14 +106,24 @@ def must_shows(summary):
 
 
 def head_to_head(summary):
+    """The cleanup alone against refinement alone (which wins on each metric), and both together beside them."""
     first, second = HEAD_TO_HEAD
     if first not in summary or second not in summary:
         return []
-    lines = [f"| metric | {first} | {second} | better |", "|---|---|---|---|"]
+    together = TOGETHER if TOGETHER in summary else None
+    extra = f" {together} | best of the three |" if together else ""
+    lines = [f"| metric | {first} | {second} | better of the two |{extra}", "|---|---|---|---|" + "---|---|" * bool(together)]
     for key, (label, fmt, better) in _columns(summary).items():
         a, b = summary[first][key], summary[second][key]
         winner = "tie" if abs(a - b) <= 1e-9 else (first if (a < b) == (better == "low") else second)
-        lines.append(f"| {label} | {fmt.format(a)} | {fmt.format(b)} | {winner} |")
+        cells = [_cell(a, fmt), _cell(b, fmt), winner]
+        if together:
+            values = {name: summary[name][key] for name in (first, second, together) if summary[name][key] == summary[name][key]}
+            pick = min if better == "low" else max
+            top = pick(values.values()) if values else None
+            best = " = ".join(name for name, value in values.items() if abs(value - top) <= 1e-9) if values else "–"
+            cells += [_cell(summary[together][key], fmt), best]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return lines
 
 
