@@ -5,6 +5,9 @@ path-following benchmark, from the records of `t2mjax eval --refine-steps` (benc
         --out runs/eval_refine --quiet --no-plots
     .venv/bin/python -m bench.refine_eval runs/eval_refine [--out bench/results/refine_eval.md]
 
+On the captured corpus (bench/results/refine_captured.md: its command is in the file), add --body-evaluator to the
+eval: the evaluator's content/style accuracy per variant comes from the run's summary.json.
+
 Every column is a mean over the cases; definitions in docs/EVALUATION.md ("skate by height": the mean toe
 speed while the toe is below 5 cm, t2mjax.metrics.foot_skate_from_height, measured from the joints).
 """
@@ -36,6 +39,7 @@ HEAD_TO_HEAD = ("engine+cleanup", "engine+refine")
 TOGETHER = "engine+refine+cleanup"
 # The issue's must-shows: each refined variant against the same variant unrefined, and ground truth's skate.
 REFINED_AGAINST = {"engine+refine": "engine", "engine+refine+cleanup": "engine+cleanup"}
+DEFAULT_TITLE = "Refinement on the path-following benchmark"
 TOLERANCE = 0.02  # "not worse than before (within 2 %)"
 
 
@@ -131,7 +135,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("eval_dir", help="the --out folder of a `t2mjax eval --refine-steps` run")
     parser.add_argument("--out", default=str(REPO / "bench" / "results" / "refine_eval.md"))
-    parser.add_argument("--title", default="Refinement on the path-following benchmark")
+    parser.add_argument("--title", default=DEFAULT_TITLE)
     args = parser.parse_args(argv)
     eval_dir = pathlib.Path(args.eval_dir)
     records = [json.loads(line) for line in (eval_dir / "records.jsonl").read_text().splitlines() if line.strip()]
@@ -140,14 +144,15 @@ def main(argv=None):
     summary = means(records, body)
     report = (eval_dir / "report.md").read_text().splitlines()
     command = next((line for line in report if line.startswith("Command:")), "")
-    context = [line for line in report if line.startswith("- ")][:3]
+    context = [line.split(" (meta: ")[0] for line in report if line.startswith("- ")][:3]  # a component's meta is long
     timing = [line for line in report if line.startswith("| ") and line.count("|") == 4 and line.split("|")[1].strip()
               in summary]
     evaluator = ("content acc / style acc: the trained body evaluator's accuracy (t2mjax/models/motion-evaluator, "
                  "--body-evaluator) against the labels of the clip each case was drawn from; chance is 1/10 and 1/7."
                  if body else "The evaluator's content/style accuracy was not measured (run with --body-evaluator).")
+    title_flag = "" if args.title == DEFAULT_TITLE else f' --title "{args.title}"'
     lines = [f"# {args.title} (bench/refine_eval.py)", "", command, "",
-             f"Table: `.venv/bin/python -m bench.refine_eval {args.eval_dir} --out {args.out}`", "", *context, "",
+             f"Table: `.venv/bin/python -m bench.refine_eval {args.eval_dir} --out {args.out}{title_flag}`", "", *context, "",
              "Means over the cases. skate by height: mean toe speed while the toe is below 5 cm, from the joints "
              "(t2mjax.metrics.foot_skate_from_height); skate (contacts): mean foot-joint speed where the model "
              "predicts contact (Kimodo's Skate). " + evaluator, "",
