@@ -116,13 +116,15 @@ def head_to_head(summary):
         return []
     together = TOGETHER if TOGETHER in summary else None
     extra = f" {together} | best of the three |" if together else ""
-    lines = [f"| metric | {first} | {second} | better of the two |{extra}", "|---|---|---|---|" + "---|---|" * bool(together)]
+    lines = [f"| metric | {first} | {second} | better of the two |{extra}",
+             "|---|---|---|---|" + "---|---|" * bool(together)]
     for key, (label, fmt, better) in _columns(summary).items():
         a, b = summary[first][key], summary[second][key]
         winner = "tie" if abs(a - b) <= 1e-9 else (first if (a < b) == (better == "low") else second)
         cells = [_cell(a, fmt), _cell(b, fmt), winner]
         if together:
-            values = {name: summary[name][key] for name in (first, second, together) if summary[name][key] == summary[name][key]}
+            values = {name: summary[name][key] for name in (first, second, together)
+                      if summary[name][key] == summary[name][key]}  # NaN: not measured
             pick = min if better == "low" else max
             top = pick(values.values()) if values else None
             best = " = ".join(name for name, value in values.items() if abs(value - top) <= 1e-9) if values else "–"
