@@ -8,8 +8,9 @@ from a fixed vocabulary (seeded). Each timed call starts from caption strings an
 on the host, tokenisation included:
 - jax_batched: SentenceTokenizer + minilm.encode_text on the whole batch (padded to a power of two and a length
   bucket), jitted, compiled before timing;
-- jax_engine: a fresh t2mjax.captions.SentenceEncoder (no cache hits) encoding the batch the engine's way, one
-  caption per call in its own length bucket (what makes a caption's feature independent of its batch mates);
+- jax_engine: a fresh t2mjax.captions.SentenceEncoder (no cache hits) encoding the batch the engine's way, in
+  fixed chunks of captions.CHUNK rows of one length bucket (what makes a caption's feature independent of its
+  batch mates; one caption per call before CHUNK grew past 1);
 - torch: the reference's tokenizer + BertModel + mean pooling + L2 norm under no_grad.
 The three run in alternation (bench.timing.measure_interleaved), so a shared machine's drift hits them alike.
 Threads as bench/run.py: torch.set_num_threads(os.cpu_count()) with OMP_WAIT_POLICY=PASSIVE.

@@ -8,10 +8,23 @@ import numpy as np
 from t2mjax import buckets, clip, minilm, tokenizer
 
 
-# New captions are encoded in chunks of this many rows, always padded to it and grouped by their own context
-# bucket: a caption's feature is then the same bits whatever captions it was encoded with (row results of a
-# fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its batch mates.
-CHUNK = 1
+# New captions are encoded in chunks of exactly this many rows, grouped by their own length bucket and padded
+# to it by repeating a row: a caption's feature is then the same bits whatever captions it was encoded with
+# (row results of a fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its
+# batch mates or the batch size. CHUNK rows cost about as much as one (the weights are read once per call).
+CHUNK = 4
+
+
+def fixed_chunks(bucket_of_row):
+    """(rows, padded) pairs covering every row index of `bucket_of_row` (a bucket per row): `rows` are up to
+    CHUNK rows of one bucket, `padded` the same rows repeated up to exactly CHUNK (the shape every call has)."""
+    groups = {}
+    for row, bucket in enumerate(bucket_of_row):
+        groups.setdefault(bucket, []).append(row)
+    for rows in groups.values():
+        for start in range(0, len(rows), CHUNK):
+            chunk = rows[start:start + CHUNK]
+            yield chunk, chunk + [chunk[0]] * (CHUNK - len(chunk))
 
 
 class CaptionEncoder:
@@ -39,15 +52,10 @@ class CaptionEncoder:
     def _encode_new(self, missing):
         """Encode the captions `missing` into the cache."""
         ids = tokenizer.tokenize(missing)
-        groups = {}
-        for row, last in enumerate(np.argmax(ids, axis=-1)):
-            groups.setdefault(buckets.context_bucket(int(last), self.cfg.context_length), []).append(row)
-        for rows in groups.values():
-            for start in range(0, len(rows), CHUNK):
-                chunk = rows[start:start + CHUNK]
-                padded = ids[chunk + [chunk[0]] * (CHUNK - len(chunk))]
-                features = np.asarray(clip.encode_text(self.variables, self.cfg, padded), np.float32)
-                self._cache.update((missing[row], features[index]) for index, row in enumerate(chunk))
+        row_buckets = [buckets.context_bucket(int(last), self.cfg.context_length) for last in np.argmax(ids, axis=-1)]
+        for rows, padded in fixed_chunks(row_buckets):
+            features = np.asarray(clip.encode_text(self.variables, self.cfg, ids[padded]), np.float32)
+            self._cache.update((missing[row], features[index]) for index, row in enumerate(rows))
 
 
 class SentenceEncoder(CaptionEncoder):
@@ -69,12 +77,13 @@ class SentenceEncoder(CaptionEncoder):
         return self.cfg.width
 
     def _encode_new(self, missing):
-        # One caption per call, padded to its own length bucket: its feature is the same bits whatever it is
-        # encoded with (CHUNK's rule above).
+        # Fixed chunks of one sentence bucket each (CHUNK's rule above).
         ids_BN, mask_BN = self.tokenizer.tokenize(missing)
-        for row, caption in enumerate(missing):
-            features = minilm.encode_text(self.variables, self.cfg, ids_BN[row:row + 1], mask_BN[row:row + 1])
-            self._cache[caption] = np.asarray(features, np.float32)[0]
+        row_buckets = [buckets.sentence_bucket(int(length), self.cfg.max_seq_length) for length in mask_BN.sum(-1)]
+        for rows, padded in fixed_chunks(row_buckets):
+            features = np.asarray(minilm.encode_text(self.variables, self.cfg, ids_BN[padded], mask_BN[padded]),
+                                  np.float32)
+            self._cache.update((missing[row], features[index]) for index, row in enumerate(rows))
 
 
 def bundle_encoder(loaded):

@@ -69,7 +69,7 @@ def test_features_match_bert_mean_pooling(encoder, torch_reference):
     model, tokenizer = torch_reference
     expected = np.concatenate([reference.sentence_features(model, tokenizer, CAPTIONS[start:start + 10])
                                for start in range(0, len(CAPTIONS), 10)])
-    cached = encoder.encode(CAPTIONS)  # one caption per call, each in its own length bucket
+    cached = encoder.encode(CAPTIONS)  # fixed chunks of captions.CHUNK rows, each of one length bucket
     np.testing.assert_allclose(cached, expected, atol=ATOL, rtol=0)
     ids_BN, mask_BN = encoder.tokenizer.tokenize(CAPTIONS)  # one padded batch of all 50
     batched = np.asarray(minilm.encode_text(encoder.variables, encoder.cfg, ids_BN, mask_BN))
