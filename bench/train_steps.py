@@ -56,15 +56,21 @@ def _torch_variants(torch_step, thread_counts):
     return {f"pytorch {n} thread{'s' if n > 1 else ''}": variant(n) for n in thread_counts}
 
 
-def vq_calls(batch_size, thread_counts, seed=0):
-    """({'t2mjax', 'pytorch N threads'...} step calls, compile seconds) for the released-size 310-d VQ-VAE."""
+def vq_setup(batch_size, seed=0):
+    """(torch model, cfg, tcfg, first state, features [B, WINDOW, 310], position dims): the same weights both sides."""
     torch.manual_seed(seed)
     model = ReferenceVQVAE(input_width=310)
     variables, cfg = convert_vq.convert_state_dict({k: v.numpy() for k, v in model.state_dict().items()})
     dims = tuple(range(5, 95))  # a stand-in for the active local positions; only the count matters here
     tcfg = steps.VQTrainConfig(vq_objective.VQObjective(dims))
     x = np.random.default_rng(seed).standard_normal((batch_size, WINDOW, 310)).astype(np.float32)
-    holder = {"state": steps.init_vq_state(jax.random.key(0), cfg, tcfg, x, variables)}
+    return model, cfg, tcfg, steps.init_vq_state(jax.random.key(0), cfg, tcfg, x, variables), x, dims
+
+
+def vq_calls(batch_size, thread_counts, seed=0):
+    """({'t2mjax', 'pytorch N threads'...} step calls, compile seconds) for the released-size 310-d VQ-VAE."""
+    model, cfg, tcfg, state, x, dims = vq_setup(batch_size, seed)
+    holder = {"state": state}
     train_step = steps.make_vq_train_step(cfg, tcfg)
     batch = {"features": jnp.asarray(x)}
     start = time.perf_counter()
@@ -87,8 +93,8 @@ def vq_calls(batch_size, thread_counts, seed=0):
     return {"t2mjax": jax_step, **_torch_variants(torch_step, thread_counts)}, compile_s
 
 
-def gpt_calls(batch_size, thread_counts, seed=0):
-    """({'t2mjax', 'pytorch N threads'...} step calls, compile seconds) for the seed-config body GPT."""
+def gpt_setup(batch_size, seed=0):
+    """(torch model, cfg, tcfg, first state, batch): the seed-config body GPT, the same weights on both sides."""
     cfg = gpt.SEED_CONFIG
     model = reference_gpt.randomize_(reference_gpt.from_config(cfg), seed)  # eval(): dropout off
     variables, _, _ = convert_gpt.convert_state_dict(reference_gpt.state_dict_numpy(model), n_head=cfg.n_head)
@@ -97,7 +103,13 @@ def gpt_calls(batch_size, thread_counts, seed=0):
     batch = {"ids": jnp.asarray(rng.integers(0, cfg.num_vq, (batch_size, cfg.max_context)), jnp.int32),
              "length": jnp.full((batch_size,), cfg.max_context - 1, jnp.int32),
              "cond": jnp.asarray(rng.standard_normal((batch_size, cfg.clip_dim)), jnp.float32)}
-    holder = {"state": steps.init_gpt_state(jax.random.key(0), cfg, tcfg, variables["params"])}
+    return model, cfg, tcfg, steps.init_gpt_state(jax.random.key(0), cfg, tcfg, variables["params"]), batch
+
+
+def gpt_calls(batch_size, thread_counts, seed=0):
+    """({'t2mjax', 'pytorch N threads'...} step calls, compile seconds) for the seed-config body GPT."""
+    model, cfg, tcfg, state, batch = gpt_setup(batch_size, seed)
+    holder = {"state": state}
     train_step = steps.make_gpt_train_step(cfg, tcfg)
     start = time.perf_counter()
     _sync(train_step(holder["state"], batch, jax.random.key(1)))
