@@ -11,8 +11,8 @@ from t2mjax import buckets, clip, minilm, tokenizer
 # New captions are encoded in chunks of exactly this many rows, grouped by their own length bucket and padded
 # to it by repeating a row: a caption's feature is then the same bits whatever captions it was encoded with
 # (row results of a fixed-shape XLA:CPU matmul do not depend on the other rows), so a clip never depends on its
-# batch mates or the batch size. 4: a batch-1 caption costs 1.4-1.7x a one-row call, 256 captions a third of one
-# call each (bench/results/caption_chunks.md).
+# batch mates or the batch size. 4: a batch-1 caption costs 1.4-1.7x a one-row call, 256 captions a third of the time of
+# one call each (bench/results/caption_chunks.md).
 CHUNK = 4
 
 
