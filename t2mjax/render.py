@@ -1,5 +1,5 @@
-"""Skeleton animations to mp4 / gif: top view (XZ ground plane) or side view, with root path, target
-waypoints and controller path.
+"""Skeleton animations to mp4 / gif: a side view (a perspective camera that follows the body, the default) or a
+top view (the XZ ground plane), with the root path, the target waypoints and the controller's path.
 
 Axis letters: T frames, J joints (30), K waypoints.
 
@@ -20,6 +20,7 @@ from t2mjax import skeleton, staged_files
 from t2mjax.constraints import ConstraintList
 
 VIEWS = ("top", "side")
+DEFAULT_VIEW = "side"
 FORMATS = (".mp4", ".gif")
 
 
@@ -52,26 +53,15 @@ def _waypoint_rows(waypoints):
     return rows
 
 
-def _project(points_xyz_or_xz, view):
-    """Screen coordinates [..., 2]; ground-plane (x, z) inputs sit at height 0 in the side view."""
-    points = np.asarray(points_xyz_or_xz)
-    if points.shape[-1] == 2:
-        x, z, y = points[..., 0], points[..., 1], np.zeros(points.shape[:-1], points.dtype)
-    else:
-        x, y, z = points[..., 0], points[..., 1], points[..., 2]
-    return np.stack([x, z], -1) if view == "top" else np.stack([z, y], -1)
-
-
-def iter_frames(joints, path=None, waypoints=None, controller_path=None, view="top", size=480, title=None):
+def iter_frames(joints, path=None, waypoints=None, controller_path=None, view=DEFAULT_VIEW, size=480,
+                title=None, fps=30.0):
     """Yield RGB frames uint8 [size, size, 3], one per frame of joints [T, J, 3].
 
-    path [T, 2]: the root path to trail (default: the pelvis' (x, z)); waypoints: see `_waypoint_rows`
-    (a waypoint turns solid once its frame is reached); controller_path [N, 2]: drawn dashed in full.
+    path [T, 2]: the root path to draw (default: the pelvis' (x, z)); waypoints: see `_waypoint_rows`
+    (a waypoint turns solid once its frame is reached); controller_path [N, 2]: the controller's path in full.
+    view "side": the chase camera of t2mjax.camera (fps sets its smoothing in seconds); "top": a fixed plot of
+    the ground plane.
     """
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.collections import LineCollection
-    from matplotlib.figure import Figure
-
     joints = np.asarray(joints, np.float32)
     if joints.ndim != 3 or joints.shape[1:] != (skeleton.NUM_JOINTS, 3):
         raise ValueError(f"joints: expected shape (T, {skeleton.NUM_JOINTS}, 3), got {joints.shape}")
@@ -87,16 +77,30 @@ def iter_frames(joints, path=None, waypoints=None, controller_path=None, view="t
     path = joints[:, skeleton.PELVIS, [0, 2]] if path is None else _as_xz(path, "path", num_frames)
     rows = _waypoint_rows(waypoints)
     controller = None if controller_path is None else _as_xz(controller_path, "controller_path")
+    draw = _top_frames if view == "top" else _side_frames
+    yield from draw(joints, path, rows, controller, size, title or f"{view} view", fps)
 
-    screen_joints = _project(joints, view)  # [T, J, 2]
-    screen_path = _project(path, view)
-    screen_targets = _project(rows[:, 1:], view)
+
+def _bone_pairs():
     parents = np.array(skeleton.PARENTS)
     children = np.flatnonzero(parents >= 0)
+    return children, parents[children]
 
-    everything = [screen_joints.reshape(-1, 2), screen_path, screen_targets]
+
+def _top_frames(joints, path, rows, controller, size, title, fps):
+    """The top view: a fixed plot of the ground plane (x, z) in metres, the whole clip in frame."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import LineCollection
+    from matplotlib.figure import Figure
+
+    num_frames = joints.shape[0]
+    screen_joints = joints[..., [0, 2]]  # [T, J, 2]
+    screen_targets = rows[:, 1:]
+    children, parents = _bone_pairs()
+
+    everything = [screen_joints.reshape(-1, 2), path, screen_targets]
     if controller is not None:
-        everything.append(_project(controller, view))
+        everything.append(controller)
     everything = np.concatenate(everything)
     low, high = everything.min(0), everything.max(0)
     centre, half = (low + high) / 2, max(float((high - low).max()) / 2, 0.5) * 1.1
@@ -107,20 +111,15 @@ def iter_frames(joints, path=None, waypoints=None, controller_path=None, view="t
     axes.set_xlim(centre[0] - half, centre[0] + half)
     axes.set_ylim(centre[1] - half, centre[1] + half)
     axes.set_aspect("equal")
-    if view == "top":
-        axes.invert_xaxis()  # looking down -Y with +Z up puts +X on the left
-        axes.set_xlabel("x (m)")
-        axes.set_ylabel("z (m)")
-    else:
-        axes.axhline(0.0, color="0.6", linewidth=0.8)
-        axes.set_xlabel("z (m)")
-        axes.set_ylabel("y (m)")
+    axes.invert_xaxis()  # looking down -Y with +Z up puts +X on the left
+    axes.set_xlabel("x (m)")
+    axes.set_ylabel("z (m)")
     axes.grid(True, color="0.9")
-    axes.set_title(title or f"{view} view", fontsize=9)
+    axes.set_title(title, fontsize=9)
 
     if controller is not None:
-        axes.plot(*_project(controller, view).T, "--", color="tab:orange", linewidth=1.2, label="controller")
-    axes.plot(*screen_path.T, color="0.75", linewidth=1.0)
+        axes.plot(*controller.T, "--", color="tab:orange", linewidth=1.2, label="controller")
+    axes.plot(*path.T, color="0.75", linewidth=1.0)
     # Moving artists are `animated`: the static background is drawn once and each frame only redraws them.
     (trail,) = axes.plot([], [], color="tab:blue", linewidth=1.5, label="root path", animated=True)
     target_marks = axes.scatter(*screen_targets.T, s=40, marker="o", edgecolors="tab:red", facecolors="none",
@@ -133,13 +132,130 @@ def iter_frames(joints, path=None, waypoints=None, controller_path=None, view="t
     background = canvas.copy_from_bbox(figure.bbox)
 
     for t in range(num_frames):
-        bones.set_segments(np.stack([screen_joints[t, children], screen_joints[t, parents[children]]], 1))
-        trail.set_data(screen_path[: t + 1, 0], screen_path[: t + 1, 1])
+        bones.set_segments(np.stack([screen_joints[t, children], screen_joints[t, parents]], 1))
+        trail.set_data(path[: t + 1, 0], path[: t + 1, 1])
         reached = rows[:, 0] <= t
         target_marks.set_facecolors(np.where(reached[:, None], [[0.84, 0.15, 0.16, 1.0]], [[0, 0, 0, 0]]))
         counter.set_text(f"frame {t + 1}/{num_frames}")
         canvas.restore_region(background)
         for artist in (trail, target_marks, bones, counter):
+            axes.draw_artist(artist)
+        yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
+
+
+GRID_STEP_M = 0.5  # ground grid spacing
+GRID_HALF_M = 8.0  # the grid drawn around the look-at point
+GRID_PIECE_M = 1.0  # grid lines are cut into pieces this long, each shaded by its own depth
+GRID_SHADES = 4
+WAYPOINT_RADIUS_M = 0.2
+BONE_COLOURS = {"Left": "tab:blue", "Right": "tab:red"}  # the legs told apart, so the gait reads
+
+
+def _grid_pieces():
+    """Ground grid segments around the origin: (starts [N, 3], ends [N, 3]) at height 0."""
+    lines = np.arange(-GRID_HALF_M, GRID_HALF_M + 1e-9, GRID_STEP_M)
+    cuts = np.arange(-GRID_HALF_M, GRID_HALF_M + 1e-9, GRID_PIECE_M)
+    across, along = np.meshgrid(lines, cuts[:-1], indexing="ij")
+    across, along = across.ravel(), along.ravel()
+    zeros = np.zeros_like(across)
+    starts = np.concatenate([np.stack([across, zeros, along], -1), np.stack([along, zeros, across], -1)])
+    ends = np.concatenate([np.stack([across, zeros, along + GRID_PIECE_M], -1),
+                           np.stack([along + GRID_PIECE_M, zeros, across], -1)])
+    return starts, ends
+
+
+def _on_ground(xz):
+    xz = np.asarray(xz, np.float64).reshape(-1, 2)
+    return np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], -1)
+
+
+def _joined(segments):
+    """(xs, ys) of pixel segments [M, 2, 2] as one NaN-broken polyline: one matplotlib path per artist is far
+    cheaper to draw than a collection of M paths."""
+    broken = np.concatenate([segments, np.full((len(segments), 1, 2), np.nan)], 1).reshape(-1, 2)
+    return broken[:, 0], broken[:, 1]
+
+
+def _side_frames(joints, path, rows, controller, size, title, fps):
+    """The side view: a perspective chase camera (t2mjax.camera) over a ground grid, with the whole root path,
+    the controller's path and the waypoints drawn on the ground."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PolyCollection
+    from matplotlib.colors import to_rgba
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from t2mjax import camera as chase
+
+    num_frames = joints.shape[0]
+    cameras = chase.follow(joints, size, fps)
+    children, parents = _bone_pairs()
+    bone_side = np.array([next((side for side in BONE_COLOURS if skeleton.JOINT_NAMES[child].startswith(side)), "")
+                          for child in children])
+    grid_starts, grid_ends = _grid_pieces()
+    path_points = _on_ground(path)
+    controller_points = None if controller is None else _on_ground(controller)
+    angles = np.linspace(0.0, 2 * np.pi, 25)
+    ring = WAYPOINT_RADIUS_M * np.stack([np.cos(angles), np.sin(angles)], -1)  # [24 + 1, 2]
+    rings = [_on_ground(row[1:] + ring) for row in rows]
+    waypoint_colour = to_rgba("tab:purple")
+
+    figure = Figure(figsize=(size / 100, size / 100), dpi=100)
+    canvas = FigureCanvasAgg(figure)
+    axes = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    axes.set_xlim(0, size)
+    axes.set_ylim(size, 0)  # image rows grow downwards
+    axes.set_axis_off()
+    axes.text(0.5, 0.985, title, transform=axes.transAxes, ha="center", va="top", fontsize=9)
+
+    def line(colour, width, **style):
+        (artist,) = axes.plot([], [], color=colour, linewidth=width, animated=True, **style)
+        return artist
+
+    # The grid fades with depth in GRID_SHADES steps (one artist each), so its far edge does not end in a hard line.
+    grid = [line(shade, 0.8) for shade in np.linspace(0.55, 0.95, GRID_SHADES).astype(str)]
+    full_path, trail = line("0.6", 1.0, label="root path"), line("tab:green", 2.0, label="travelled")
+    planned = line("tab:orange", 1.2, linestyle="--", label="controller") if controller is not None else None
+    targets = PolyCollection([], edgecolors=[waypoint_colour], linewidths=1.5, animated=True)
+    axes.add_collection(targets)
+    bones = {side: line(BONE_COLOURS.get(side, "0.1"), 2.2, solid_capstyle="round", label=side.lower() or None)
+             for side in ("", *BONE_COLOURS)}
+    counter = axes.text(0.02, 0.94, "", transform=axes.transAxes, va="top", fontsize=8, animated=True)
+    handles = [full_path, trail] + ([planned] if planned is not None else []) + [
+        Line2D([], [], marker="o", linestyle="", markerfacecolor="none", color=waypoint_colour, label="waypoints"),
+        bones["Left"], bones["Right"]]
+    axes.legend(handles=handles, loc="upper right", bbox_to_anchor=(1.0, 0.95), fontsize=6, frameon=False)
+    canvas.draw()
+    background = canvas.copy_from_bbox(figure.bbox)
+
+    for t in range(num_frames):
+        # The grid stays at world multiples of GRID_STEP_M, so it slides under the camera as the body moves.
+        look_at = cameras.eye[t] + chase.DISTANCE_M * cameras.forward[t]
+        anchor = np.round(look_at / GRID_STEP_M) * GRID_STEP_M * np.array([1.0, 0.0, 1.0])
+        segments, _, depth = cameras.project_segments(t, grid_starts + anchor, grid_ends + anchor)
+        shade = np.clip((depth - chase.DISTANCE_M) / (GRID_HALF_M - 1.0) * GRID_SHADES, 0, GRID_SHADES - 1).astype(int)
+        for level, artist in enumerate(grid):
+            artist.set_data(*_joined(segments[shade == level]))
+        full_path.set_data(*_joined(cameras.project_segments(t, path_points[:-1], path_points[1:])[0]))
+        trail.set_data(*_joined(cameras.project_segments(t, path_points[:t], path_points[1:t + 1])[0]))
+        if planned is not None:
+            planned.set_data(*_joined(cameras.project_segments(t, controller_points[:-1], controller_points[1:])[0]))
+        visible, faces = [], []
+        for row, points in zip(rows, rings):
+            pixels, depth = cameras.project(t, points)
+            if np.all(depth > chase.NEAR_M):
+                visible.append(pixels)
+                faces.append(waypoint_colour if row[0] <= t else (0.0, 0.0, 0.0, 0.0))
+        targets.set_verts(visible)
+        targets.set_facecolors(faces)
+        pose = cameras.project(t, joints[t])[0]
+        pose_segments = np.stack([pose[children], pose[parents]], 1)
+        for side, artist in bones.items():
+            artist.set_data(*_joined(pose_segments[bone_side == side]))
+        counter.set_text(f"frame {t + 1}/{num_frames}")
+        canvas.restore_region(background)
+        for artist in [*grid, full_path, *([planned] if planned is not None else []), trail, targets,
+                       *bones.values(), counter]:
             axes.draw_artist(artist)
         yield np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
@@ -176,7 +292,7 @@ def check_written(path, frames):
         raise OSError(f"{path} does not decode ({error})") from None
 
 
-def render_clip(joints, path=None, waypoints=None, controller_path=None, out="clip.mp4", view="top", fps=30,
+def render_clip(joints, path=None, waypoints=None, controller_path=None, out="clip.mp4", view=DEFAULT_VIEW, fps=30,
                 size=480, title=None, replace=True):
     """Write the animation of joints [T, J, 3] to `out` (a .mp4 or .gif path, or several); returns the paths.
 
@@ -191,7 +307,7 @@ def render_clip(joints, path=None, waypoints=None, controller_path=None, out="cl
             raise ValueError(f"out: {target} must end in one of {FORMATS}")
     if not (isinstance(fps, (int, float)) and fps > 0):
         raise ValueError(f"fps: must be a positive number, got {fps!r}")
-    frames = iter_frames(joints, path, waypoints, controller_path, view, size, title)
+    frames = iter_frames(joints, path, waypoints, controller_path, view, size, title, fps)
     first = next(frames)  # validates the inputs before any file is created
     # Written under a staging name and renamed once read back whole: an interrupted or failed render leaves no
     # file that looks finished (a rerun of `t2mjax batch` trusts the files it finds).
@@ -246,7 +362,7 @@ def read_clip_arrays(clip):
         raise ValueError(f"clip: {clip} is not a readable .npz of arrays ({reason or type(error).__name__})") from None
 
 
-def render_clip_file(clip, mp4=None, gif=None, view="top", fps=None, size=480, replace=True):
+def render_clip_file(clip, mp4=None, gif=None, view=DEFAULT_VIEW, fps=None, size=480, replace=True):
     """Render a clip .npz (the CLI's `t2mjax render`); returns the written paths.
 
     Reads "joints" (or "posed_joints", or else "features" [T, 369] decoded with motion.features_to_joints),
