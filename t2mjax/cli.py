@@ -195,7 +195,7 @@ def run_generate(args):
     generate(bundle_dir=_bundle_or_default(args.bundle), caption=args.caption, waypoints=args.waypoints,
              frames=args.frames,
              seed=args.seed, out=args.out, mp4=args.mp4, gif=args.gif, bvh=args.bvh, bvh_units=args.units,
-             force=args.force, cleanup=args.cleanup)
+             force=args.force, cleanup=args.cleanup, view=args.view)
     return 0
 
 
@@ -204,7 +204,8 @@ def run_batch(args):
     jobs, problems = args.jobs_parsed
     report = generate_batch(bundle_dir=_bundle_or_default(args.bundle), jobs=jobs, out_dir=args.out,
                             batch_size=args.batch_size,
-                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup)
+                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup,
+                            view=args.view)
     print(report.summary(), file=sys.stderr)
     if report.interrupted:
         return 130
@@ -213,7 +214,7 @@ def run_batch(args):
 
 def run_render(args):
     render = _library_function("t2mjax.render", "render_clip_file", "render")
-    render(args.clip, mp4=args.mp4, gif=args.gif)
+    render(args.clip, mp4=args.mp4, gif=args.gif, view=args.view)
     return 0
 
 
@@ -275,6 +276,14 @@ def _add_bundle(parser):
                              f"packaged default model t2mjax-small)")
 
 
+def _add_view(parser):
+    from t2mjax import render  # numpy only: matplotlib is loaded when a frame is drawn
+
+    parser.add_argument("--view", choices=render.VIEWS, default=render.DEFAULT_VIEW,
+                        help="how the mp4/gif looks: side (a camera following the body, the default) or top "
+                             "(the ground plane from above)")
+
+
 def build_parser():
     parser = argparse.ArgumentParser(prog="t2mjax", description="Path-controllable text-to-motion in JAX.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -318,6 +327,7 @@ def build_parser():
     generate.add_argument("--out", required=True, type=argtypes.suffix(".npz"), help="output clip .npz")
     generate.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="also render an .mp4")
     generate.add_argument("--gif", type=argtypes.suffix(".gif"), help="also render a .gif")
+    _add_view(generate)
     generate.add_argument("--bvh", type=argtypes.suffix(".bvh"), help="also export a .bvh")
     generate.add_argument("--units", choices=("m", "cm"), default="m", help="BVH units (default m)")
     generate.add_argument("--force", action="store_true", help="overwrite existing output files")
@@ -335,6 +345,7 @@ def build_parser():
     batch.add_argument("--out", required=True, help="output directory (one <name>.npz per job)")
     batch.add_argument("--batch-size", type=argtypes.positive_int, default=None, help="jobs per jitted call (default: engine's)")
     batch.add_argument("--mp4", action="store_true", help="also render <name>.mp4 per job")
+    _add_view(batch)
     batch.add_argument("--bvh", action="store_true", help="also export <name>.bvh per job")
     batch.add_argument("--force", action="store_true", help="regenerate every job, replacing existing outputs")
     batch.add_argument("--no-cleanup", dest="cleanup", action="store_false",
@@ -346,6 +357,7 @@ def build_parser():
     render.add_argument("clip", type=argtypes.existing_file, help="clip .npz")
     render.add_argument("--mp4", type=argtypes.suffix(".mp4"), help="output .mp4 (default: the clip's name with .mp4)")
     render.add_argument("--gif", type=argtypes.suffix(".gif"), help="output .gif")
+    _add_view(render)
     render.set_defaults(run=run_render, command_parser=render)
 
     train = commands.add_parser("train", help="train a component with optax",

@@ -152,9 +152,9 @@ def print_notes(name, clip_result):
 
 
 def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m",
-                      force=False, cleanup=True):
-    """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Every output path is checked
-    before the bundle is loaded. Returns the Clip."""
+                      force=False, cleanup=True, view="side"):
+    """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif (drawn in `view`, render.VIEWS) and a BVH.
+    Every output path is checked before the bundle is loaded. Returns the Clip."""
     from t2mjax.engine import Engine
 
     paths = {"--out": out, "--mp4": mp4, "--gif": gif, "--bvh": bvh}
@@ -174,7 +174,7 @@ def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=Non
         if mp4 or gif:
             from t2mjax import render
 
-            render.render_clip_file(out, mp4=mp4, gif=gif, replace=force)
+            render.render_clip_file(out, mp4=mp4, gif=gif, view=view, replace=force)
         if bvh:
             deviation = write_bvh_for(bvh, result.features, result.joints, fps=engine.fps, units=bvh_units,
                                       replace=force)
@@ -283,21 +283,22 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup
     return generate, render, complete, failed
 
 
-def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup, force=False):
+def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup, force=False, view="side"):
     from t2mjax import render
 
     outputs = _job_outputs(out_dir, job, mp4, bvh)
     save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup),
               replace=force)
-    _render_job(job, outputs, fps, result.features, result.joints, render, force)
+    _render_job(job, outputs, fps, result.features, result.joints, render, force, view)
 
 
-def _render_job(job, outputs, fps, features=None, joints=None, render=None, force=False):
+def _render_job(job, outputs, fps, features=None, joints=None, render=None, force=False, view="side"):
     if render is None:
         from t2mjax import render
     if "mp4" in outputs and (force or not outputs["mp4"].exists() or not _mp4_is_whole(outputs)):
         # A broken mp4 under the final name (left by an older version) is replaced: it holds nothing to keep.
-        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]), replace=force or outputs["mp4"].exists())
+        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]), view=view,
+                                replace=force or outputs["mp4"].exists())
     if "bvh" in outputs and (force or not outputs["bvh"].exists()):
         if features is None:
             with np.load(outputs["npz"]) as data:
@@ -306,7 +307,7 @@ def _render_job(job, outputs, fps, features=None, joints=None, render=None, forc
 
 
 def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
-                            problems=(), progress=True, cleanup=True):
+                            problems=(), progress=True, cleanup=True, view="side"):
     """`t2mjax batch`: jobs (cli.read_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh); returns a BatchReport.
 
     Every job is checked before anything is generated; a job that breaks a rule, or fails at run time, is reported
@@ -331,12 +332,12 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
         report.failed += failed
         if to_generate or to_render:
             _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
-                       report, progress)
+                       report, progress, view)
     return report
 
 
 def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
-               progress):
+               progress, view="side"):
     from tqdm import tqdm
 
     from t2mjax.engine import Engine
@@ -358,7 +359,7 @@ def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, 
     try:
         for job in to_render:
             try:
-                _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
+                _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps, view=view)
             except (ValueError, OSError) as error:
                 report.failed.append((job["name"], str(error)))
                 continue
@@ -367,13 +368,13 @@ def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, 
             for members in groups.values():
                 for start in range(0, len(members), batch_size):
                     chunk = members[start:start + batch_size]
-                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
+                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force, view)
                     bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
 
 
-def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force=False):
+def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force=False, view="side"):
     """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
     def generate(jobs):
         return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
@@ -387,11 +388,11 @@ def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cle
             report.failed.append((chunk[0]["name"], str(error)))
             return
         for job in chunk:
-            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
+            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force, view)
         return
     for job, result in pairs:
         try:
-            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force)
+            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force, view)
         except (ValueError, OSError) as error:
             report.failed.append((job["name"], str(error)))
             continue

@@ -193,7 +193,26 @@ def test_render_defaults_to_an_mp4_beside_the_clip(tmp_path, monkeypatch, capsys
     clip.write_bytes(b"")
     code, _, _ = run_main(["render", str(clip)], capsys)
     assert code == 0
-    assert calls[0][2] == (str(clip),) and calls[0][3] == {"mp4": str(tmp_path / "clip.mp4"), "gif": None}
+    assert calls[0][2] == (str(clip),) and calls[0][3] == {"mp4": str(tmp_path / "clip.mp4"), "gif": None,
+                                                           "view": "side"}
+
+
+@pytest.mark.parametrize("command", [["render", "CLIP"], ["generate", "--caption", "a person walks", "--out", "c.npz"],
+                                     ["batch", "JOBS", "--out", "runs"]])
+def test_every_video_command_takes_a_view(command, bundle_dir, tmp_path, monkeypatch, capsys):
+    clip, jobs = tmp_path / "clip.npz", tmp_path / "jobs.jsonl"
+    clip.write_bytes(b"")
+    jobs.write_text('{"caption": "a person walks", "frames": 40, "seed": 0, "name": "a"}\n')
+    argv = [{"CLIP": str(clip), "JOBS": str(jobs)}.get(word, word) for word in command]
+    argv += ["--bundle", bundle_dir] if command[0] != "render" else []
+    for view in ("top", "side"):
+        calls = record_calls(monkeypatch)
+        assert run_main(argv + ["--view", view], capsys)[0] == 0
+        assert calls[0][3]["view"] == view
+    calls = record_calls(monkeypatch)
+    assert run_main(argv, capsys)[0] == 0 and calls[0][3]["view"] == "side"  # the default
+    code, _, err = run_main(argv + ["--view", "front"], capsys)
+    assert code == 2 and "argument --view: invalid choice: 'front'" in err, err
 
 
 def test_setup_without_network_explains_and_fails(tmp_path, monkeypatch, capsys):

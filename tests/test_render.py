@@ -94,3 +94,49 @@ def test_render_clip_file_reads_features_and_overlays(tmp_path):
     np.savez(tmp_path / "empty.npz", other=np.zeros(3))
     with pytest.raises(ValueError, match=r"clip: .*empty.npz holds none of \('joints', 'posed_joints', 'features'\)"):
         render.render_clip_file(tmp_path / "empty.npz", gif=tmp_path / "x.gif")
+
+
+def bone_pixels(frame, colour, legend_corner=0.7):
+    """Boolean mask of the pixels drawn in a bone colour, outside the legend's top-right corner."""
+    rgb = np.array(matplotlib_colour(colour)) * 255
+    near = np.abs(frame.astype(float) - rgb).max(-1) < 40
+    size = frame.shape[0]
+    near[: int(0.35 * size), int(legend_corner * size):] = False
+    return near
+
+
+def matplotlib_colour(name):
+    from matplotlib.colors import to_rgb
+
+    return to_rgb(name)
+
+
+def test_the_side_view_shows_the_body_large_centred_and_both_legs(tmp_path):
+    joints = np.load(CLIP / "motion.npz")["posed_joints"]
+    size = 256
+    frames = list(render.iter_frames(joints, size=size))
+    assert len(frames) == len(joints)
+    for t in (0, len(joints) // 2, len(joints) - 1):
+        left, right = (bone_pixels(frames[t], render.BONE_COLOURS[side]) for side in ("Left", "Right"))
+        assert left.sum() > 50 and right.sum() > 50, t  # both sides drawn, so the legs can be told apart
+        rows, columns = np.nonzero(left | right)
+        assert rows.max() - rows.min() > 0.4 * size, (t, rows.min(), rows.max())
+        assert abs((columns.min() + columns.max()) / 2 - size / 2) < 0.15 * size, (t, columns.min(), columns.max())
+
+
+def test_the_top_view_is_still_one_option_away(tmp_path):
+    from t2mjax import cli, video
+
+    joints = np.load(CLIP / "motion.npz")["posed_joints"][:30]
+    clip = tmp_path / "clip.npz"
+    np.savez(clip, joints=joints, fps=np.float32(30))
+    assert cli.main(["render", str(clip), "--view", "top", "--mp4", str(tmp_path / "top.mp4")]) == 0
+    assert cli.main(["render", str(clip), "--mp4", str(tmp_path / "side.mp4")]) == 0
+    assert video.count_frames(tmp_path / "top.mp4") == video.count_frames(tmp_path / "side.mp4") == 30
+    top = next(render.iter_frames(joints, view="top", title=clip.stem)).astype(float)
+    side = next(render.iter_frames(joints, view="side", title=clip.stem)).astype(float)
+    for name, drawn, other in (("top", top, side), ("side", side, top)):
+        with imageio.get_reader(tmp_path / f"{name}.mp4") as reader:
+            decoded = reader.get_data(0).astype(float)
+        # H.264 is lossy: each file is close to its own view's frame and far from the other view's.
+        assert np.abs(decoded - drawn).mean() < 3.0 < np.abs(decoded - other).mean(), name
