@@ -1,6 +1,8 @@
-"""A still picture of a generated clip (the README's): the skeleton every N frames along its path, in 3D.
+"""A still picture of a generated clip (the README's): the skeleton every N frames along its path, in 3D; or, with
+--frame, one frame of the mp4 exactly as `t2mjax render` draws it (t2mjax.render, the same frames).
 
     .venv/bin/python scripts/clip_picture.py out/clip.npz --out docs/main_job.png [--every 25]
+    .venv/bin/python scripts/clip_picture.py out/clip.npz --out docs/side_view.png --frame 120 [--view top]
 
 Reads the .npz that `t2mjax generate` writes (joints, controller_path, waypoints, caption). Poses fade from light
 to dark with time; the waypoints are red rings on the ground, the controller's path a dashed orange line.
@@ -69,7 +71,14 @@ def main(argv=None):
     parser.add_argument("clip", help="a clip .npz written by `t2mjax generate`")
     parser.add_argument("--out", required=True, help="PNG to write")
     parser.add_argument("--every", type=int, default=25, help="frames between drawn poses (default 25)")
+    parser.add_argument("--frame", type=int, help="write this frame (0-based) of the rendered video instead")
+    parser.add_argument("--view", choices=("side", "top"), default="side", help="the video's view, with --frame")
     args = parser.parse_args(argv)
+    if args.frame is not None:
+        from t2mjax import render
+
+        print(render.render_clip_file(args.clip, png=args.out, frame=args.frame, view=args.view)[0])
+        return 0
     with np.load(args.clip, allow_pickle=False) as clip:
         joints = np.asarray(clip["joints"], np.float32)
         path = np.asarray(clip["controller_path"], np.float32) if "controller_path" in clip.files else None

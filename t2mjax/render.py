@@ -362,12 +362,14 @@ def read_clip_arrays(clip):
         raise ValueError(f"clip: {clip} is not a readable .npz of arrays ({reason or type(error).__name__})") from None
 
 
-def render_clip_file(clip, mp4=None, gif=None, view=DEFAULT_VIEW, fps=None, size=480, replace=True):
+def render_clip_file(clip, mp4=None, gif=None, view=DEFAULT_VIEW, fps=None, size=480, replace=True, png=None,
+                     frame=0):
     """Render a clip .npz (the CLI's `t2mjax render`); returns the written paths.
 
     Reads "joints" (or "posed_joints", or else "features" [T, 369] decoded with motion.features_to_joints),
     and when present "path" [T, 2], "waypoints" [K, 3] (with "waypoint_mask" [K]), "controller_path" [N, 2],
-    "fps". With neither mp4 nor gif given, writes the clip's name with .mp4.
+    "fps", "caption" (the title; else the file's name). With neither mp4 nor gif nor png given, writes the clip's
+    name with .mp4. png: a picture of motion frame `frame` (0-based), drawn by the same frames as the video.
     """
     clip = pathlib.Path(clip)
     stored = read_clip_arrays(clip)
@@ -387,7 +389,37 @@ def render_clip_file(clip, mp4=None, gif=None, view=DEFAULT_VIEW, fps=None, size
         waypoints = (waypoints, stored["waypoint_mask"])
     if fps is None:
         fps = float(stored["fps"]) if "fps" in stored else 30.0
-    outs = [o for o in (mp4, gif) if o is not None] or [clip.with_suffix(".mp4")]
-    return render_clip(joints, path=stored.get("path"), waypoints=waypoints,
-                       controller_path=stored.get("controller_path"), out=outs, view=view, fps=fps, size=size,
-                       title=clip.stem, replace=replace)
+    title = str(stored["caption"])[:TITLE_CHARACTERS] if "caption" in stored else clip.stem
+    overlays = dict(path=stored.get("path"), waypoints=waypoints, controller_path=stored.get("controller_path"),
+                    view=view, size=size, title=title)
+    written = []
+    if png is not None:
+        written.append(_write_png(iter_frames(joints, fps=fps, **overlays), len(joints), frame, png, replace))
+    outs = [o for o in (mp4, gif) if o is not None] or ([] if written else [clip.with_suffix(".mp4")])
+    if outs:
+        written += render_clip(joints, out=outs, fps=fps, replace=replace, **overlays)
+    return written
+
+
+TITLE_CHARACTERS = 60
+
+
+def _write_png(frames, count, frame, out, replace):
+    """Motion frame `frame` of the `count` frames to the .png `out`, staged and committed like the videos."""
+    from PIL import Image
+
+    out = pathlib.Path(out)
+    if out.suffix != ".png":
+        raise ValueError(f"png: {out} must end in .png")
+    if not (isinstance(frame, int) and 0 <= frame < count):
+        raise ValueError(f"frame: must be an integer in [0, {count - 1}] (the clip's frames), got {frame!r}")
+    for index, picture in enumerate(frames):
+        if index == frame:
+            break
+    staging = staged_files.staging_path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        Image.fromarray(picture).save(staging, format="PNG")
+        return staged_files.commit(staging, out, replace=replace)
+    finally:
+        staging.unlink(missing_ok=True)

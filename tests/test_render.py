@@ -140,3 +140,19 @@ def test_the_top_view_is_still_one_option_away(tmp_path):
             decoded = reader.get_data(0).astype(float)
         # H.264 is lossy: each file is close to its own view's frame and far from the other view's.
         assert np.abs(decoded - drawn).mean() < 3.0 < np.abs(decoded - other).mean(), name
+
+
+def test_a_png_is_a_frame_of_the_same_renderer(tmp_path):
+    from PIL import Image
+
+    joints = np.load(CLIP / "motion.npz")["posed_joints"][:10]
+    clip = tmp_path / "clip.npz"
+    np.savez(clip, joints=joints, caption=np.str_("a person walks"))
+    (png,) = render.render_clip_file(clip, png=tmp_path / "frame.png", frame=4, size=128)
+    assert png == tmp_path / "frame.png" and sorted(p.name for p in tmp_path.iterdir()) == ["clip.npz", "frame.png"]
+    drawn = list(render.iter_frames(joints, size=128, title="a person walks"))[4]
+    np.testing.assert_array_equal(np.asarray(Image.open(png).convert("RGB")), drawn)  # png is lossless
+    for frame, message in ((10, r"frame: must be an integer in \[0, 9\]"), (-1, r"frame: must be an integer")):
+        with pytest.raises(ValueError, match=message):
+            render.render_clip_file(clip, png=tmp_path / "bad.png", frame=frame, size=128)
+    assert not (tmp_path / "bad.png").exists()
