@@ -147,6 +147,7 @@ GRID_STEP_M = 0.5  # ground grid spacing
 GRID_HALF_M = 8.0  # the grid drawn around the look-at point
 GRID_PIECE_M = 1.0  # grid lines are cut into pieces this long, each shaded by its own depth
 GRID_SHADES = 4
+LEGEND_MIN_SIZE = 320  # pixels
 WAYPOINT_RADIUS_M = 0.2
 BONE_COLOURS = {"Left": "tab:blue", "Right": "tab:red"}  # the legs told apart, so the gait reads
 
@@ -220,11 +221,12 @@ def _side_frames(joints, path, rows, controller, size, title, fps):
     axes.add_collection(targets)
     bones = {side: line(BONE_COLOURS.get(side, "0.1"), 2.2, solid_capstyle="round", label=side.lower() or None)
              for side in ("", *BONE_COLOURS)}
-    counter = axes.text(0.02, 0.94, "", transform=axes.transAxes, va="top", fontsize=8, animated=True)
+    counter = axes.text(0.02, 0.02, "", transform=axes.transAxes, va="bottom", fontsize=8, animated=True)
     handles = [full_path, trail] + ([planned] if planned is not None else []) + [
         Line2D([], [], marker="o", linestyle="", markerfacecolor="none", color=waypoint_colour, label="waypoints"),
         bones["Left"], bones["Right"]]
-    axes.legend(handles=handles, loc="upper right", bbox_to_anchor=(1.0, 0.95), fontsize=6, frameon=False)
+    if size >= LEGEND_MIN_SIZE:  # in a small panel (the evaluation's gif grid) the legend would cover the body
+        axes.legend(handles=handles, loc="upper right", bbox_to_anchor=(1.0, 0.95), fontsize=6, frameon=False)
     canvas.draw()
     background = canvas.copy_from_bbox(figure.bbox)
 

@@ -2,7 +2,7 @@
 
 Axis letters: T frames, J joints.
 
-One gif per case: a row of panels (render.iter_frames, side view, the case's waypoints drawn), the first panel
+One gif per case: a row of panels (render.iter_frames, the side view's chase camera, the case's waypoints drawn), the first panel
 the ground truth, then one per system variant; the first GIF_SECONDS of the case at every other frame, so a
 gif stays small. Needs the render extra (matplotlib, imageio), like `t2mjax render`.
 """
@@ -40,7 +40,7 @@ def write_grid(out_dir, case, clips_by_variant, fps=30.0):
         joints = np.asarray(motion.features_to_joints(features))
         waypoints = np.array([(c.frame, *c.value) for c in case.constraints if c.frame < frames], np.float32)
         panels.append(list(render.iter_frames(joints, waypoints=waypoints.reshape(-1, 3), view="side", size=PANEL,
-                                              title=variant))[::FRAME_STEP])
+                                              title=variant, fps=fps))[::FRAME_STEP])
     length = min(len(panel) for panel in panels)
     out = pathlib.Path(out_dir) / f"{case.id}.gif"
     out.parent.mkdir(parents=True, exist_ok=True)
