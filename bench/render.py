@@ -104,7 +104,8 @@ def main(argv=None):
         "mp4_frames_per_s": {view: float(len(joints) / np.median(write[view])) for view in views},
         "mp4_seconds": {view: float(np.median(write[view])) for view in views},
         "side_body_height_fraction": {"min": float(heights.min()), "median": float(np.median(heights)),
-                                      "max": float(heights.max()), "frames": int(heights.size)},
+                                      "max": float(heights.max()), "frames": int(heights.size),
+                                      "frames_under_40_percent": [int(t) for t in np.flatnonzero(heights < 0.4)]},
         "command": "python -m bench.render" + (f" --clip {args.clip}" if args.clip else ""),
     }
     out = pathlib.Path(args.out)
@@ -130,7 +131,8 @@ def report(results):
         "",
         f"The side view writes its mp4 at {side / top:.2f} x the top view's rate. Its body, measured from the decoded "
         f"mp4's bone pixels: {height['min']:.0%} of the frame height at the least, {height['median']:.0%} median, "
-        f"{height['max']:.0%} at most, over {height['frames']} frames.", "",
+        f"{height['max']:.0%} at most, over {height['frames']} frames; under 40 % in "
+        f"{len(height['frames_under_40_percent'])} frames {height['frames_under_40_percent']}.", "",
     ])
 
 
