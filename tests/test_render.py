@@ -111,6 +111,7 @@ def matplotlib_colour(name):
     return to_rgb(name)
 
 
+@pytest.mark.slow
 def test_the_side_view_shows_the_body_large_centred_and_both_legs(tmp_path):
     joints = np.load(CLIP / "motion.npz")["posed_joints"]
     size = 256
@@ -124,6 +125,7 @@ def test_the_side_view_shows_the_body_large_centred_and_both_legs(tmp_path):
         assert abs((columns.min() + columns.max()) / 2 - size / 2) < 0.15 * size, (t, columns.min(), columns.max())
 
 
+@pytest.mark.slow
 def test_the_top_view_is_still_one_option_away(tmp_path):
     from t2mjax import cli, video
 
