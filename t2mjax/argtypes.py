@@ -36,6 +36,25 @@ def port_int(text):
     return value
 
 
+def non_negative_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
+def host_port(text):
+    """HOST:PORT (a name, an IPv4 address or a [bracketed] IPv6 address), returned as given."""
+    host, colon, port = text.rpartition(":")
+    if not colon or not host.strip("[]"):
+        raise argparse.ArgumentTypeError(f"must be HOST:PORT, got {text!r}")
+    port_int(port)
+    return text
+
+
 def positive_float(text):
     try:
         value = float(text)

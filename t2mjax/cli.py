@@ -202,10 +202,16 @@ def run_generate(args):
 def run_batch(args):
     generate_batch = _library_function("t2mjax.outputs", "generate_batch_to_files", "batch")
     jobs, problems = args.jobs_parsed
+    share = None
+    if args.distributed:  # before the bundle loads: jax.distributed must start before any other JAX work
+        join = _library_function("t2mjax.batch_processes", "join", "batch")
+        share = join(args.coordinator, args.num_processes, args.process_id)
     report = generate_batch(bundle_dir=_bundle_or_default(args.bundle), jobs=jobs, out_dir=args.out,
                             batch_size=args.batch_size,
-                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup)
-    print(report.summary(), file=sys.stderr)
+                            mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup,
+                            share=share)
+    if share is None or share.is_coordinator:  # process 0 speaks for the whole batch
+        print(report.summary(), file=sys.stderr)
     if report.interrupted:
         return 130
     return 1 if report.failed else 0
@@ -339,6 +345,14 @@ def build_parser():
     batch.add_argument("--force", action="store_true", help="regenerate every job, replacing existing outputs")
     batch.add_argument("--no-cleanup", dest="cleanup", action="store_false",
                        help="skip the foot cleanup that pins the stance feet after the recompose (docs/CLEANUP.md)")
+    batch.add_argument("--distributed", action="store_true",
+                       help="be one of several processes joined with jax.distributed, each running a share of the "
+                            "jobs into one shared --out (docs/BATCH.md); alone, the cluster JAX detects (SLURM, "
+                            "Open MPI)")
+    batch.add_argument("--coordinator", type=argtypes.host_port, help="HOST:PORT of process 0 (implies --distributed)")
+    batch.add_argument("--num-processes", type=argtypes.positive_int, help="how many processes (with --coordinator)")
+    batch.add_argument("--process-id", type=argtypes.non_negative_int,
+                       help="this process's id, 0 .. --num-processes - 1 (with --coordinator)")
     batch.set_defaults(run=run_batch, command_parser=batch)
 
     render = commands.add_parser("render", help="clip.npz -> mp4/gif",
@@ -422,6 +436,20 @@ def _attach_dash_values(argv):
     return out
 
 
+def _check_process_flags(args, command_parser):
+    """--coordinator, --num-processes and --process-id go together, and the id is below the count."""
+    given = {"--coordinator": args.coordinator, "--num-processes": args.num_processes,
+             "--process-id": args.process_id}
+    missing = [flag for flag, value in given.items() if value is None]
+    if len(missing) not in (0, len(given)):
+        command_parser.error(f"{', '.join(given)} go together; missing {', '.join(missing)}")
+    if not missing:
+        if args.process_id >= args.num_processes:
+            command_parser.error(f"argument --process-id: must be below --num-processes {args.num_processes}, "
+                                 f"got {args.process_id}")
+        args.distributed = True
+
+
 def parse_args(argv=None):
     """Parse and cross-check arguments; argparse exits with status 2 and a message on bad input."""
     parser = build_parser()
@@ -440,6 +468,7 @@ def parse_args(argv=None):
             args.jobs_parsed = read_jobs(args.jobs)
         except (ValueError, UnicodeDecodeError) as error:
             command_parser.error(f"argument jobs: {error}")
+        _check_process_flags(args, command_parser)
     elif args.command == "render" and args.mp4 is None and args.gif is None:
         args.mp4 = str(pathlib.Path(args.clip).with_suffix(".mp4"))
     elif args.command == "setup" and (args.clip is None) != (args.out is None):

@@ -306,13 +306,14 @@ def _render_job(job, outputs, fps, features=None, joints=None, render=None, forc
 
 
 def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=False, bvh=False, force=False,
-                            problems=(), progress=True, cleanup=True):
+                            problems=(), progress=True, cleanup=True, share=None):
     """`t2mjax batch`: jobs (cli.read_jobs dicts) -> out_dir/<name>.npz (+ .mp4, .bvh); returns a BatchReport.
 
     Every job is checked before anything is generated; a job that breaks a rule, or fails at run time, is reported
     by name and the others still run. A rerun resumes: complete jobs are skipped, nothing is redone. Jobs are
     grouped by (frame bucket, waypoint bucket) and run batch_size at a time, each chunk padded to batch_size rows
     and each job drawing with its own PRNGKey(seed): a job's clip is the same whatever jobs share its chunk.
+    `share` (batch_processes.join) runs this process's share of a batch over several processes.
     """
     from t2mjax import requests
 
@@ -323,6 +324,11 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
         raise ValueError(f"--out {out_dir}: is a file; give a directory")
     bundle = bundle_fingerprint(bundle_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if share is not None and share.count > 1:
+        from t2mjax import batch_processes
+
+        return batch_processes.run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, force,
+                                         cleanup, report, progress)
     # One batch per folder at a time: a second one is refused while this one runs, and the plan is made under
     # the lock, so it sees every file the batch before it finished.
     with staged_files.output_locks({"--out": out_dir / BATCH_LOCK_NAME}):
@@ -330,24 +336,28 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
         report.skipped += [job["name"] for job in complete]
         report.failed += failed
         if to_generate or to_render:
-            _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
-                       report, progress)
+            run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
+                     report, progress)
     return report
 
 
-def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
-               progress):
+def run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
+             progress, share=None):
+    """Generate and render the planned jobs into report; with a share (batch_processes.ProcessShare), only its
+    renders and its chunks, the chunks being those of a one-process run of the same plan."""
     from tqdm import tqdm
 
     from t2mjax.engine import Engine
 
+    index, count = (0, 1) if share is None else (share.index, share.count)
     engine = Engine.load(bundle_dir)
     runnable = []
     for job in to_generate:
         if job["frames"] > engine.max_frames or len(job["waypoints"]) > engine.max_waypoints:
-            report.failed.append((job["name"], f"frames {job['frames']} / {len(job['waypoints'])} waypoints exceed the "
-                                               f"bundle's limits max_frames = {engine.max_frames}, max_waypoints = "
-                                               f"{engine.max_waypoints}"))
+            if index == 0:  # every process sees it: one reports it
+                report.failed.append((job["name"], f"frames {job['frames']} / {len(job['waypoints'])} waypoints "
+                                                   f"exceed the bundle's limits max_frames = {engine.max_frames}, "
+                                                   f"max_waypoints = {engine.max_waypoints}"))
         else:
             runnable.append(job)
     groups = {}
@@ -355,20 +365,21 @@ def _run_batch(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, 
         bucket = (buckets.frame_bucket(job["frames"], engine.max_frames),
                   buckets.waypoint_bucket(max(1, len(job["waypoints"])), engine.max_waypoints))
         groups.setdefault(bucket, []).append(job)
+    chunks = [members[start:start + batch_size] for members in groups.values()
+              for start in range(0, len(members), batch_size)][index::count]
     try:
-        for job in to_render:
+        for job in to_render[index::count]:
             try:
                 _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps)
             except (ValueError, OSError) as error:
                 report.failed.append((job["name"], str(error)))
                 continue
             report.done.append(job["name"])
-        with tqdm(total=len(runnable), unit="clip", desc="t2mjax batch", disable=not progress) as bar:
-            for members in groups.values():
-                for start in range(0, len(members), batch_size):
-                    chunk = members[start:start + batch_size]
-                    _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
-                    bar.update(len(chunk))
+        description = "t2mjax batch" + (f" (process {index} of {count})" if count > 1 else "")
+        with tqdm(total=sum(map(len, chunks)), unit="clip", desc=description, disable=not progress) as bar:
+            for chunk in chunks:
+                _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
+                bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
 

@@ -15,14 +15,11 @@ DATA_AXIS = "data"
 
 
 def initialize(coordinator_address, num_processes, process_id):
-    """Join a multi-process run (jax.distributed); call it before any other JAX work in the process.
+    """Join a multi-process run (jax.distributed, gloo CPU collectives: t2mjax.sharding.initialize); call it
+    before any other JAX work in the process."""
+    from t2mjax import sharding
 
-    CPU devices exchange across processes through gloo (the flag only concerns the CPU client, so it is
-    harmless on accelerators).
-    """
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes,
-                               process_id=process_id)
+    sharding.initialize(coordinator_address, num_processes, process_id)
 
 
 def data_mesh(devices=None):
