@@ -9,8 +9,10 @@ files alone, whichever process wrote them (docs/BATCH.md).
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
+import os
 import sys
 
 import jax
@@ -22,6 +24,9 @@ from t2mjax import outputs, sharding, staged_files
 # The plan as one int32 per job, broadcast from process 0; REFUSED in the first slot: process 0 could not plan.
 GENERATE, RENDER, COMPLETE, FAILED = range(4)
 PLANNED, REFUSED = 0, 1
+# The processes reach JAX's exit barrier together right after the report gathering; a process that died never
+# does, and the survivors should not wait JAX's default 300 s for it.
+SHUTDOWN_TIMEOUT_S = 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,10 +45,35 @@ def join(coordinator=None, num_processes=None, process_id=None):
     SLURM, Open MPI, JAX_COORDINATOR_ADDRESS) and return this process's ProcessShare. Call it before any JAX
     work in the process."""
     try:
-        sharding.initialize(coordinator, num_processes, process_id)
+        sharding.initialize(coordinator, num_processes, process_id, shutdown_timeout_s=SHUTDOWN_TIMEOUT_S)
     except ValueError as error:  # JAX found no cluster in the environment
         raise ValueError(f"--distributed: {error}; give --coordinator, --num-processes and --process-id") from None
     return ProcessShare(jax.process_index(), jax.process_count())
+
+
+def exchange(collective, *args):
+    """A multihost_utils collective; a process that stopped (killed, its host lost) is one clear error."""
+    try:
+        return np.asarray(collective(*args))
+    except jax.errors.JaxRuntimeError as error:
+        raise ValueError(f"process {jax.process_index()} of {jax.process_count()}: another process of the batch "
+                         f"stopped ({str(error).splitlines()[0]}); the clips written are kept: rerun the same "
+                         f"command to finish the batch") from None
+
+
+def exiting_on_error(function):
+    """`function` for one process of several: an error is printed and ends the process at once (status 1), since
+    JAX's exit barrier would wait for every process of the batch, a dead one too."""
+    @functools.wraps(function)
+    def run(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except (ValueError, FileExistsError) as error:
+            print(f"t2mjax batch: error: {error}", file=sys.stderr)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(1)
+    return run
 
 
 def run_digest(jobs, bundle, batch_size, mp4, bvh, force, cleanup):
@@ -62,7 +92,7 @@ def encode_plan(jobs, plan):
 def broadcast_plan(codes, job_count):
     """Process 0's codes to every process (the others pass None)."""
     sent = np.zeros(job_count + 1, np.int32) if codes is None else codes
-    return np.asarray(multihost_utils.broadcast_one_to_all(sent))
+    return exchange(multihost_utils.broadcast_one_to_all, sent)
 
 
 def decode_plan(jobs, codes):
@@ -75,10 +105,10 @@ def decode_plan(jobs, codes):
 def gather_reports(report):
     """Every process's BatchReport -> one, on every process: the done and failed jobs of all, process 0's skipped."""
     mine = np.frombuffer(json.dumps(dataclasses.asdict(report)).encode(), np.uint8)
-    sizes = np.asarray(multihost_utils.process_allgather(np.int32(mine.size)))
+    sizes = exchange(multihost_utils.process_allgather, np.int32(mine.size))
     padded = np.zeros(int(sizes.max()), np.uint8)
     padded[:mine.size] = mine
-    gathered = np.asarray(multihost_utils.process_allgather(padded))
+    gathered = exchange(multihost_utils.process_allgather, padded)
     merged = outputs.BatchReport()
     for index, (row, size) in enumerate(zip(gathered, sizes)):
         part = json.loads(row[:size].tobytes().decode())
@@ -92,7 +122,7 @@ def gather_reports(report):
 
 def check_everyone(flag, failure):
     """A collective yes/no: raise ValueError(failure(indices)) on every process unless every process says yes."""
-    flags = np.asarray(multihost_utils.process_allgather(np.int32(bool(flag))))
+    flags = exchange(multihost_utils.process_allgather, np.int32(bool(flag)))
     refusing = [index for index, value in enumerate(flags) if not value]
     if refusing:
         raise ValueError(failure(refusing))
@@ -101,8 +131,8 @@ def check_everyone(flag, failure):
 def run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, force, cleanup, report, progress):
     """outputs.generate_batch_to_files on one process of several: this process's share of the jobs; returns the
     report of the whole batch (the same on every process)."""
-    digests = np.asarray(multihost_utils.process_allgather(run_digest(jobs, bundle, batch_size, mp4, bvh, force,
-                                                                       cleanup)))
+    digests = exchange(multihost_utils.process_allgather, run_digest(jobs, bundle, batch_size, mp4, bvh, force,
+                                                                      cleanup))
     check_everyone(np.array_equal(digests[share.index], digests[0]),
                    lambda indices: f"processes {indices} were given other jobs, another bundle or other options than "
                                    f"process 0; every process of a batch runs the same command on the same files")

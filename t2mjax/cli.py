@@ -206,6 +206,7 @@ def run_batch(args):
     if args.distributed:  # before the bundle loads: jax.distributed must start before any other JAX work
         join = _library_function("t2mjax.batch_processes", "join", "batch")
         share = join(args.coordinator, args.num_processes, args.process_id)
+        generate_batch = _library_function("t2mjax.batch_processes", "exiting_on_error", "batch")(generate_batch)
     report = generate_batch(bundle_dir=_bundle_or_default(args.bundle), jobs=jobs, out_dir=args.out,
                             batch_size=args.batch_size,
                             mp4=args.mp4, bvh=args.bvh, force=args.force, problems=problems, cleanup=args.cleanup,

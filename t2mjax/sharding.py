@@ -6,16 +6,17 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 
-def initialize(coordinator_address=None, num_processes=None, process_id=None):
+def initialize(coordinator_address=None, num_processes=None, process_id=None, shutdown_timeout_s=300):
     """Join a multi-process run (jax.distributed; None: JAX's own detection of SLURM, Open MPI or the
-    JAX_COORDINATOR_ADDRESS variable). Call it before any other JAX work in the process.
+    JAX_COORDINATOR_ADDRESS variable). Call it before any other JAX work in the process. At exit a process
+    waits up to shutdown_timeout_s for the others (JAX's shutdown barrier).
 
     CPU devices exchange across processes through gloo (the flag only concerns the CPU client, so it is
     harmless on accelerators).
     """
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
     jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes,
-                               process_id=process_id)
+                               process_id=process_id, shutdown_timeout_seconds=shutdown_timeout_s)
 
 
 class BatchSharding:
