@@ -55,7 +55,7 @@ def exchange(collective, *args):
     """A multihost_utils collective; a process that stopped (killed, its host lost) is one clear error."""
     try:
         return np.asarray(collective(*args))
-    except jax.errors.JaxRuntimeError as error:
+    except Exception as error:  # the type jax gives a lost peer varies with the transport
         raise ValueError(f"process {jax.process_index()} of {jax.process_count()}: another process of the batch "
                          f"stopped ({str(error).splitlines()[0]}); the clips written are kept: rerun the same "
                          f"command to finish the batch") from None

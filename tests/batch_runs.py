@@ -31,15 +31,29 @@ def batch_command(jobs, bundle, out, batch_size, *extra):
     return command + (["--bundle", str(bundle)] if bundle is not None else [])
 
 
-def start(command):
+def start(command, **environment):
     return subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, JAX_PLATFORMS="cpu"))
+                            env=dict(os.environ, JAX_PLATFORMS="cpu", **environment))
 
 
 def free_port():
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
+
+
+def slurm_environments(count):
+    """For each of `count` tasks on this host, the variables srun sets that JAX's SLURM detection reads. JAX takes
+    the coordinator's port from the job id (61440 + id % 4096): the id is chosen to give a free one."""
+    for job_id in range(os.getpid() % 4096, os.getpid() % 4096 + 4096):
+        with socket.socket() as probe:
+            try:
+                probe.bind(("127.0.0.1", 61440 + job_id % 4096))
+            except OSError:
+                continue
+        return [{"SLURM_JOB_ID": str(job_id), "SLURM_STEP_NODELIST": "localhost", "SLURM_NTASKS": str(count),
+                 "SLURM_PROCID": str(index), "SLURM_LOCALID": str(index)} for index in range(count)]
+    raise RuntimeError("no free port in JAX's SLURM range 61440-65535")
 
 
 def process_flags(count, index, port):

@@ -8,7 +8,7 @@ import time
 import pytest
 
 from tests.batch_runs import (batch_command, clips, differing_arrays, finish, free_port, process_flags, share_line,
-                              stamps, start, start_processes, write_jobs)
+                              slurm_environments, stamps, start, start_processes, write_jobs)
 
 JOBS, BATCH_SIZE = 64, 2  # 16 chunks a process: a kill after the first chunk lands mid-run
 
@@ -68,14 +68,19 @@ def test_processes_given_other_jobs_or_another_folder_are_refused_before_any_job
     other_jobs = tmp_path / "other.jsonl"
     other_jobs.write_text("\n".join(jobs_file.read_text().splitlines()[:-1]) + "\n")  # one job fewer
     pairs = {}
-    seconds = {"jobs": (other_jobs, tmp_path / "jobs_out"), "folder": (jobs_file, tmp_path / "elsewhere")}
-    for case, second in seconds.items():
+    process_1_gets = {"jobs": (other_jobs, tmp_path / "jobs_out"), "folder": (jobs_file, tmp_path / "elsewhere")}
+    for case, second in process_1_gets.items():
         port = free_port()
         pairs[case] = [start(batch_command(jobs_file, synthetic_bundle, tmp_path / f"{case}_out", BATCH_SIZE,
                                            *process_flags(2, 0, port))),
                        start(batch_command(second[0], synthetic_bundle, second[1], BATCH_SIZE,
                                            *process_flags(2, 1, port)))]
-    expected = {"jobs": "processes [1] were given other jobs, another bundle or other options than process 0",
+    # --distributed alone: JAX finds the coordinator, the count and the id in srun's variables.
+    pairs["slurm"] = [start(batch_command(jobs, synthetic_bundle, tmp_path / "slurm_out", BATCH_SIZE,
+                                          "--distributed"), **environment)
+                      for jobs, environment in zip((jobs_file, other_jobs), slurm_environments(2))]
+    expected = {"slurm": "processes [1] were given other jobs, another bundle or other options than process 0",
+                "jobs": "processes [1] were given other jobs, another bundle or other options than process 0",
                 "folder": "processes [1] do not see process 0's batch lock there; --out must be one folder that "
                           "every process shares"}
     for case, processes in pairs.items():
