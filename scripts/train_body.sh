@@ -14,7 +14,7 @@ VQ_STEPS=${VQ_STEPS:-3790}  # what the measured VQ run reached in 10 minutes
 GPT_STEPS=${GPT_STEPS:-1872}  # what the measured GPT run reached in 10 minutes
 # Overrides for other corpora (scripts/train_captured_model.sh): a budget per stage ("--minutes M" and/or
 # "--steps N"), the GPT's caption features, BUILD=0 to use DATA as it is, TRAIN_VQ=0 to take OUT/vq as it is,
-# SAMPLE=0 to skip the seeded sample.
+# TRAIN_GPT=0 to stop after the VQ, SAMPLE=0 to skip the seeded sample.
 VQ_BUDGET=${VQ_BUDGET:-"--steps $VQ_STEPS"}
 GPT_BUDGET=${GPT_BUDGET:-"--steps $GPT_STEPS"}
 CAPTION_FEATURES=${CAPTION_FEATURES:-seeded}
@@ -30,9 +30,11 @@ step "VQ-VAE -> $OUT/vq"
 timed "$PY" -m t2mjax train vq --dataset "$DATA" --out "$OUT/vq" $VQ_BUDGET \
     --lr 6e-4 --warm-up 100 --root-weight 30 --no-progress
 fi
+if [ "${TRAIN_GPT:-1}" = 1 ]; then
 step "body GPT (windowed, $CAPTION_FEATURES caption features) -> $OUT/gpt"
 timed "$PY" -m t2mjax train gpt --dataset "$DATA" --vq "$OUT/vq/vq" --out "$OUT/gpt" $GPT_BUDGET \
     --eval-every 250 --windowed --caption-features "$CAPTION_FEATURES" --lr 1e-3 --no-progress
+fi
 if [ "${SAMPLE:-1}" = 1 ]; then
 step "sampled clip: bone lengths against the skeleton"
 timed "$PY" -m bench.body_sample --vq "$OUT/vq/vq" --gpt "$OUT/gpt/gpt" --seeds 2 --out "$OUT/sample.json"

@@ -34,11 +34,12 @@ if [ ! -f "$DATA/index.json" ]; then
     timed "$PY" -m t2mjax data build "$SRC" --mirror --out "$DATA" --quiet
 fi
 
-if has gpt; then
-    TRAIN_VQ=0
+if has vq || has gpt; then
+    TRAIN_VQ=0 TRAIN_GPT=0
     has vq && TRAIN_VQ=1
+    has gpt && TRAIN_GPT=1
     step "body: scripts/train_body.sh (VQ -> $RUNS/vq/vq, GPT on minilm features -> $RUNS/gpt/gpt)"
-    timed env DATA="$DATA" OUT="$RUNS" BUILD=0 SAMPLE=0 TRAIN_VQ=$TRAIN_VQ CAPTION_FEATURES=minilm \
+    timed env DATA="$DATA" OUT="$RUNS" BUILD=0 SAMPLE=0 TRAIN_VQ=$TRAIN_VQ TRAIN_GPT=$TRAIN_GPT CAPTION_FEATURES=minilm \
         VQ_BUDGET="--minutes $VQ_MINUTES" GPT_BUDGET="--minutes $GPT_MINUTES" bash scripts/train_body.sh
 fi
 

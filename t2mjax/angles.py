@@ -19,6 +19,9 @@ from jax import lax
 FACE_SIGN = -1.0
 # Below this step length (m per frame) a path is treated as standing still: its direction is noise.
 STILL_STEP = 1e-3
+# A window whose path is shorter than this (m, summed over its steps) stands in place: its body's world facing
+# is whatever the capture had, and no waypoint says it, so no facing target or heading error is read off it.
+MIN_TRAVEL = 0.25
 
 
 def wrap_angle(angle):
@@ -93,6 +96,13 @@ def travel_heading(points, still_step=STILL_STEP):
     held = jnp.take_along_axis(raw, source, axis=-1)
     held = jnp.where(jnp.any(moving, axis=-1, keepdims=True), held, 0.0)
     return unwrap_angle(held)
+
+
+def travels(points, min_travel=MIN_TRAVEL):
+    """[...] bool: the ground path [..., T, 2] is at least `min_travel` long (the sum of its steps)."""
+    points = jnp.asarray(points)
+    steps = jnp.diff(points, axis=-2)
+    return jnp.sum(jnp.sqrt(jnp.sum(steps * steps, axis=-1)), axis=-1) >= min_travel
 
 
 def angle_error(a, b):

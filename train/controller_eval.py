@@ -4,7 +4,9 @@ Axis letters: N rows, T frames (the training window), K waypoints.
 
 Two fixed sets, sparse-trajectory waypoints: num_eval_paths procedural paths of another seed, and every
 window (stride `real_stride`) of the held-out clips. Per set, the median over rows of the waypoint error
-(m, frames after 0), the heading error (deg, facing vs GT facing) and the jitter (deg/frame).
+(m, frames after 0), the heading error (deg, facing vs GT facing; over the windows that travel, since a body
+standing in place faces where its capture had it, which no waypoint says: t2mjax.angles.travels) and the
+jitter (deg/frame, every window; also split into travelling and standing windows).
 """
 
 import functools
@@ -50,8 +52,17 @@ def make_evaluate(ccfg, tcfg, sets):
     def evaluate(state):
         figures = {}
         for name, rows in sets.items():
-            for metric, values in jax.device_get(_metrics_of(state["params"], ccfg, tcfg.window, rows)).items():
-                figures[f"{name}/{metric}_median"] = float(np.median(values))
+            values = jax.device_get(_metrics_of(state["params"], ccfg, tcfg.window, rows))
+            travels = np.asarray(values.pop("travels"))
+            for metric, per_row in values.items():
+                figures[f"{name}/{metric}_median"] = float(np.nanmedian(per_row)) if travels.any() or \
+                    metric != "heading_error_deg" else float("nan")
+            figures[f"{name}/travelling_windows"] = int(travels.sum())
+            figures[f"{name}/standing_windows"] = int((~travels).sum())
+            for part, selected in (("travelling", travels), ("standing", ~travels)):
+                if selected.any():
+                    figures[f"{name}/{part}/jitter_deg_per_frame_median"] = float(
+                        np.median(np.asarray(values["jitter_deg_per_frame"])[selected]))
         return figures
 
     return evaluate

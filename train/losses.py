@@ -11,7 +11,9 @@ Terms (SYSTEM.md, "Controller"), each weighted by TrainConfig:
   arrive_radius of it and stand still (excess distance / radius, squared speed / speed_scale); during
   the final segment, once inside the radius, it should not turn (squared turn / max_turn_rate): no orbiting;
 - travel: travel-relative heading on moving frames, |head - GT travel direction| (Huber on the wrapped angle),
-  and the facing head + delta against the GT facing on every frame up to the last waypoint;
+  and the facing head + delta against the GT facing on every frame up to the last waypoint, in windows whose GT
+  path travels (t2mjax.angles.travels: a body standing in place faces where its capture had it, which no
+  waypoint says, so chasing it would only teach the controller to turn on the spot);
 - still: target-zero turn rate on still frames (GT speed below moving_speed), squared turn / max_turn_rate.
 The GT travel direction at frame t is that of the GT step t-1 -> t (t2mjax.angles.travel_heading shifted by a
 frame), because the rollout's head[t] is the direction it stepped in to reach P[t].
@@ -76,7 +78,8 @@ def loss_terms(out, batch, ccfg, tcfg, T):
     turn_units = turn / ccfg.max_turn_rate
     terms["arrive"] = masked_mean(hold, after & in_clip) + masked_mean(turn_units ** 2, inside)
     terms["travel"] = (masked_mean(_huber(angles.wrap_angle(head - travel_gt), HUBER_ANGLE), moving & followed)
-                       + masked_mean(_huber(angles.wrap_angle(facing - facing_gt), HUBER_ANGLE), followed))
+                       + masked_mean(_huber(angles.wrap_angle(facing - facing_gt), HUBER_ANGLE),
+                                     followed & angles.travels(path)[:, None]))
     terms["still"] = masked_mean(turn_units ** 2, ~moving & in_clip)
     return terms
 
@@ -86,11 +89,14 @@ def total_loss(terms, tcfg):
 
 
 def clip_metrics(out, batch, T):
-    """Per clip [B]: waypoint error (m, frames > 0), heading error (deg, facing vs GT, all frames), jitter (deg/frame)."""
+    """Per clip [B]: waypoint error (m, frames > 0), heading error (deg, facing vs GT, all frames; NaN for a window
+    that stands in place, t2mjax.angles.travels), jitter (deg/frame)."""
     P, facing = out.P[:, :T], (out.head + out.delta)[:, :T]
     waypoints, mask = batch["waypoints"], batch["mask"]
+    travels = angles.travels(batch["path"][:, :T])
     return {
         "waypoint_error_m": metrics.waypoint_error(P, waypoints, mask & (waypoints[..., 0] > 0)),
-        "heading_error_deg": metrics.heading_error(facing, batch["facing"][:, :T]),
+        "heading_error_deg": jnp.where(travels, metrics.heading_error(facing, batch["facing"][:, :T]), jnp.nan),
+        "travels": travels,
         "jitter_deg_per_frame": metrics.jitter(facing),
     }
