@@ -1,0 +1,78 @@
+"""Measurement (not a test): a trained controller's held-out heading error and jitter, split by whether the
+window's GT root travels (t2mjax.angles.travels) and by the clip's content label.
+
+    .venv/bin/python -m bench.controller_heading_split --run runs/captured/controller --dataset runs/data/captured
+
+The rows are the trainer's own held-out set (train/controller_eval.eval_sets: every window of the held-out
+clips, sparse-trajectory waypoints) with the run's cached caption features. The heading error here is over
+every window, the one the trainer reported before it left standing windows out, so the two parts show where
+a median comes from.
+"""
+
+import argparse
+import collections
+import json
+import sys
+
+import jax
+import numpy as np
+
+from t2mjax import angles, components, controller as ctrl, metrics
+from train import controller_config, controller_eval, data, holdout
+from train.controller_captions import CACHE, CaptionTable
+
+
+def measure(run_dir, dataset_dir):
+    component = components.load(f"{run_dir}/controller", kind="controller")
+    with open(f"{run_dir}/config.json") as handle:
+        config = json.load(handle)
+    tcfg = controller_config.TrainConfig.from_dict(config["train"])
+    with np.load(f"{run_dir}/{CACHE}", allow_pickle=False) as cached:
+        table = CaptionTable(str(cached["kind"]), list(cached["texts"]), cached["features"])
+    dataset, _ = holdout.open_dataset(dataset_dir)
+    rows = controller_eval.eval_sets(tcfg, table, config["seed"], dataset, holdout.HELD_OUT)["held_out"]
+    T = tcfg.window
+    out = ctrl.rollout(component.variables, component.config, rows["caption"], rows["waypoints"], rows["mask"], T,
+                       num_steps=T)
+    facing = (out.head + out.delta)[:, :T]
+    heading = np.asarray(metrics.heading_error(facing, rows["facing"][:, :T]))
+    jitter = np.asarray(metrics.jitter(facing))
+    travels = np.asarray(angles.travels(rows["path"]))
+    labels = {clip["id"]: clip.get("labels", {}).get("content", "?") for clip in dataset.clips}
+    clips = data.fixed_windows(dataset, holdout.HELD_OUT, T, tcfg.real_stride)["clip"]
+    by_label = collections.defaultdict(list)
+    for clip, error, moves in zip(clips, heading, travels):
+        by_label[labels[clip]].append((error, moves))
+    parts = {"all": np.ones_like(travels), "travelling": travels, "standing": ~travels}
+    return {
+        "window": T, "rows": int(len(heading)),
+        "parts": {name: {"rows": int(sel.sum()), "heading_error_deg_median": float(np.median(heading[sel])),
+                         "jitter_deg_per_frame_median": float(np.median(jitter[sel]))}
+                  for name, sel in parts.items() if sel.any()},
+        "by_content": {label: {"rows": len(values), "travelling_rows": int(sum(m for _, m in values)),
+                               "heading_error_deg_median": float(np.median([e for e, _ in values]))}
+                       for label, values in sorted(by_label.items())},
+    }
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m bench.controller_heading_split", description=__doc__.split("\n")[0])
+    parser.add_argument("--run", required=True, help="a controller run directory (train.controller --out)")
+    parser.add_argument("--dataset", required=True, help="the dataset it was trained on")
+    parser.add_argument("--out", default=None, help="write the figures as JSON here")
+    args = parser.parse_args(argv)
+    figures = measure(args.run, args.dataset)
+    for name, part in figures["parts"].items():
+        print(f"{name:10s} {part['rows']:5d} windows: heading error {part['heading_error_deg_median']:6.1f} deg, "
+              f"jitter {part['jitter_deg_per_frame_median']:.2f} deg/frame (medians)")
+    for label, part in figures["by_content"].items():
+        print(f"  {label:24s} {part['rows']:4d} windows ({part['travelling_rows']:4d} travel): heading error "
+              f"{part['heading_error_deg_median']:6.1f} deg")
+    if args.out:
+        with open(args.out, "w") as handle:
+            json.dump(figures, handle, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
