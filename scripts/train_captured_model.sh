@@ -2,7 +2,7 @@
 # Retrains the whole model from the captured corpus (Bandai-Namco-2 retargeted onto SOMA-30, docs/DATA.md):
 #   dataset (mirrored; reused when $DATA/index.json exists) -> scripts/train_body.sh (VQ-VAE, then the windowed
 #   body GPT on MiniLM caption features) -> controller on the corpus' root paths (python -m train.controller,
-#   the same features, the five waypoint modes) -> `t2mjax bundle --minilm` -> VQ reconstruction on the
+#   the same features, the five waypoint modes) -> `t2mjax bundle --minilm-package` -> VQ reconstruction on the
 #   held-out takes (bench/vq_recon.py) -> `t2mjax eval` of the engine on the corpus' test split.
 # Every training stage resumes from its last checkpoint: rerun with the same RUNS and a budget at least as
 # large (budgets are minutes of loop time summed over resumes), e.g. VQ_MINUTES=120 to go on for 2 hours in
@@ -20,6 +20,8 @@ CONTROLLER_MINUTES=${CONTROLLER_MINUTES:-10}
 REAL_SHARE=${REAL_SHARE:-0.75}  # share of controller windows cut from the corpus' real root paths
 EVAL_CLIPS=${EVAL_CLIPS:-}  # ID[,ID] of test clips for `t2mjax eval`; empty: the whole test split
 EVAL_SEEDS=${EVAL_SEEDS:-1}
+# The corpus' licence binds the weights (CC BY-NC 4.0); the bundle's manifest records it and its attribution.
+ATTRIBUTION="Bandai Namco Research Inc., Bandai-Namco-Research-Motiondataset (Kobayashi et al. 2023, arXiv 2306.08861)"
 # Stages to run; leave one out to take its output as it is (a finished VQ's end-of-run evaluation over every
 # clip takes minutes, and a rerun repeats it). vq_recon repeats that evaluation with the root-aligned figures.
 STAGES=${STAGES:-"vq gpt controller bundle vq_recon eval"}
@@ -50,14 +52,12 @@ if has controller; then
 fi
 
 if has bundle; then
-    step "minilm component -> $RUNS/minilm"
-    [ -d "$RUNS/minilm" ] || timed "$PY" -m convert.minilm "$RUNS/minilm"
-    step "t2mjax bundle --minilm -> $MODEL"
+    # The sentence encoder comes from its own package (the manifest names it), so the bundle holds no copy.
+    step "t2mjax bundle --minilm-package -> $MODEL"
     timed "$PY" -m t2mjax bundle --vq "$RUNS/vq/vq" --gpt "$RUNS/gpt/gpt" \
-        --controller "$RUNS/controller/controller" --stats "$RUNS/vq/stats" --minilm "$RUNS/minilm" --out "$MODEL" --force
-    # The sentence encoder comes from its own package; the 30 MB package limit counts the rest.
-    OWN=$(du -sb --exclude=minilm "$MODEL" | cut -f1)
-    echo "   $MODEL without minilm/: $OWN bytes (limit $((30 * 1024 * 1024)))"
+        --controller "$RUNS/controller/controller" --stats "$RUNS/vq/stats" --minilm-package --out "$MODEL" --force \
+        --licence CC-BY-NC-4.0 --attribution "$ATTRIBUTION"
+    echo "   $MODEL: $(du -sb "$MODEL" | cut -f1) bytes (limit $((30 * 1024 * 1024)))"
 fi
 
 if has vq_recon; then

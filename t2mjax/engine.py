@@ -52,7 +52,7 @@ class Engine:
                              f"{list(TEXT_COMPONENTS)}; missing {missing}")
         self.bundle = loaded
         # The manifest names it (bundles from before that field: the one text component they hold).
-        self.text_kind = loaded.manifest.get(bundle_io.TEXT_ENCODER, text[0])
+        self.text_kind = bundle_io.text_kind(loaded.manifest, text[0])
         self.configs = {name: loaded.config(name) for name in COMPONENTS + (self.text_kind,)}
         self.layout = dict(loaded.layout)
         self.active_dims = tuple(int(d) for d in loaded.stats["ActiveDims"])
