@@ -1,17 +1,39 @@
-"""Which bundle a command runs on: --bundle, else $T2MJAX_BUNDLE, else the packaged default model t2mjax-small.
+"""Which bundle a command runs on: --bundle, else --model NAME (a packaged model), else $T2MJAX_BUNDLE, else the
+packaged default model.
 
-The default model ships inside the package (t2mjax/models/t2mjax-small/, package data), so an installed t2mjax
-generates real motion with no argument. Its card (CARD.md beside the manifest) opens with a one-line summary in
-a "> " quote, which the demo shows as its banner.
+Packaged models ship inside the package (t2mjax/models/NAME/, package data), so an installed t2mjax generates
+real motion with no argument. PACKAGED lists them, each with the licence of its weights; DEFAULT names the one
+commands use. Shipping another model is its entry in PACKAGED (and its folder); making it the default is DEFAULT.
+Each card (CARD.md beside the manifest) opens with a one-line summary in a "> " quote, which the demo shows as
+its banner.
 """
 
+import dataclasses
 import json
 import os
 import pathlib
 
 BUNDLE_ENV = "T2MJAX_BUNDLE"
-NAME = "t2mjax-small"
-DEFAULT_DIR = pathlib.Path(__file__).resolve().parent / "models" / NAME
+MODELS_DIR = pathlib.Path(__file__).resolve().parent / "models"
+
+
+@dataclasses.dataclass(frozen=True)
+class PackagedModel:
+    """A bundle under MODELS_DIR/name and the terms of its weights (the data they were trained on decides)."""
+
+    name: str
+    licence: str  # SPDX identifier
+    attribution: str
+    data: str  # what the weights were trained on, in a phrase
+
+
+PACKAGED = {model.name: model for model in (
+    PackagedModel("t2mjax-small", "Apache-2.0", "NVIDIA (the Kimodo example clips); t2mjax contributors",
+                  "the 8 Kimodo example clips, Apache-2.0"),
+)}
+DEFAULT = "t2mjax-small"
+NAME = DEFAULT
+DEFAULT_DIR = MODELS_DIR / NAME
 CARD = "CARD.md"
 MANIFEST = "manifest.json"  # t2mjax.bundle.MANIFEST, named here so that resolving imports no numpy
 
@@ -20,11 +42,34 @@ def default_dir():
     return DEFAULT_DIR
 
 
-def resolve(bundle=None, environ=None):
-    """The bundle directory to use: `bundle` when given, else $T2MJAX_BUNDLE when set and non-empty, else the
-    packaged default model; FileNotFoundError (saying what to do) when the default model is not installed."""
+def names():
+    """The packaged models' names, for --model's choices."""
+    return tuple(PACKAGED)
+
+
+def model_dir(name):
+    """The folder of the packaged model `name`; ValueError naming the known ones, FileNotFoundError when it is
+    listed but its folder holds no manifest."""
+    if name not in PACKAGED:
+        raise ValueError(f"--model: {name!r} is not a packaged model; the packaged ones are {list(PACKAGED)}")
+    directory = DEFAULT_DIR if name == DEFAULT else MODELS_DIR / name
+    if not (directory / MANIFEST).is_file():
+        raise FileNotFoundError(f"--model {name}: the packaged model is not installed (no {MANIFEST} in {directory}); "
+                                f"reinstall t2mjax or pass --bundle DIR")
+    return directory
+
+
+def resolve(bundle=None, environ=None, model=None):
+    """The bundle directory to use: `bundle` when given, else the packaged model named `model`, else
+    $T2MJAX_BUNDLE when set and non-empty, else the packaged default model; FileNotFoundError (saying what to
+    do) when the default model is not installed."""
+    if bundle and model:
+        raise ValueError(f"--model {model} and --bundle {bundle}: give one of them (--model names a packaged model, "
+                         f"--bundle a folder)")
     if bundle:
         return str(bundle)
+    if model:
+        return str(model_dir(model))
     environ = os.environ if environ is None else environ
     if environ.get(BUNDLE_ENV):
         return environ[BUNDLE_ENV]
@@ -67,3 +112,4 @@ def limits(bundle_dir):
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"bundle {bundle_dir}: its controller's limits cannot be read ({type(error).__name__}: "
                          f"{error})") from None
+

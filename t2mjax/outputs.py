@@ -151,6 +151,13 @@ def print_notes(name, clip_result):
         print(f"{name}: {note}")
 
 
+def with_model_note(clip_result, engine):
+    """The clip with the model and its weights' licence appended to its notes (what every written file carries)."""
+    from t2mjax import bundle
+
+    return dataclasses.replace(clip_result, notes=tuple(clip_result.notes) + (bundle.model_note(engine.bundle),))
+
+
 def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=None, gif=None, bvh=None, bvh_units="m",
                       force=False, cleanup=True):
     """`t2mjax generate`: one clip -> out (.npz), optionally an mp4/gif and a BVH. Every output path is checked
@@ -167,6 +174,7 @@ def generate_to_files(bundle_dir, caption, waypoints, frames, seed, out, mp4=Non
         engine = Engine.load(bundle_dir)
         waypoints = ConstraintList.empty() if waypoints is None else waypoints
         result = engine.generate([caption], [waypoints], frames, [jax.random.PRNGKey(seed)], cleanup=cleanup)[0]
+        result = with_model_note(result, engine)
         save_clip(out, result, seed=seed, fps=engine.fps, replace=force)
         print(f"{out}: {frames} frames, valid {result.valid_len}, {len(result.tokens)} body tokens "
               f"({result.follow_up_rounds} follow-up rounds)")
@@ -390,6 +398,7 @@ def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cle
             _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force)
         return
     for job, result in pairs:
+        result = with_model_note(result, engine)
         try:
             _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force)
         except (ValueError, OSError) as error:

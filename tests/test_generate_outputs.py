@@ -75,7 +75,7 @@ def test_waypoints_beyond_the_trained_speed_are_warned_and_recorded(tiny_bundle,
     assert code == 0
     warnings = [line for line in stdout.splitlines() if "warning:" in line]
     assert len(warnings) == 2 and "frame 10 is 100 m" in warnings[0] and "beyond the 3.5 m/s" in warnings[0]
-    notes = [str(note) for note in np.load(out)["notes"] if not str(note).startswith("foot cleanup: ")]
+    notes = [str(note) for note in np.load(out)["notes"] if not str(note).startswith(("foot cleanup: ", "model: "))]
     assert len(notes) == 2 and "frame 63" in notes[1]
     engine = Engine.load(tiny_bundle["bundle"])
     near = engine.generate(["walk"], [constraints.parse_waypoints("0,0,0;63,1,1")], 64, jax.random.key(0))[0]

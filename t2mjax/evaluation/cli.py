@@ -12,7 +12,7 @@ import pathlib
 import shlex
 import sys
 
-from t2mjax import argtypes
+from t2mjax import argtypes, default_model  # default_model: json and paths only
 
 # The names of t2mjax.evaluation.systems.SYSTEMS and .modes.MODES, here so that the parser imports neither.
 SYSTEM_NAMES = ("gt", "recompose-gt", "controller", "naive", "engine")
@@ -105,10 +105,9 @@ def run_eval(args):
     controller = runner.load_controller(args.controller) if args.controller else None
     engine = None
     if "engine" in args.systems:
-        from t2mjax import default_model
         from t2mjax.engine import Engine
 
-        engine = Engine.load(default_model.resolve(args.bundle))  # no --bundle: $T2MJAX_BUNDLE or t2mjax-small
+        engine = Engine.load(default_model.resolve(args.bundle, model=args.model))  # else $T2MJAX_BUNDLE, the default
     text_encoder = None
     if controller is not None and engine is None and args.bundle is not None:
         text_encoder = _text_encoder(args.bundle)
@@ -164,7 +163,11 @@ def add_eval_commands(subparsers):
     parser.add_argument("--controller", type=argtypes.existing_dir,
                         help="a controller component directory (e.g. RUN/controller from `t2mjax train controller`); "
                              "needed by controller and naive")
-    parser.add_argument("--bundle", type=argtypes.existing_dir,
+    model = parser.add_mutually_exclusive_group()
+    model.add_argument("--model", choices=default_model.names(), default=None,
+                       help="a packaged model for the engine system instead of the default (README: models and "
+                            "licences)")
+    model.add_argument("--bundle", type=argtypes.existing_dir,
                         help="a bundle: the engine system's model set (default: $T2MJAX_BUNDLE, else t2mjax-small), "
                              "and the CLIP text tower for a controller "
                              "trained on CLIP caption features")
