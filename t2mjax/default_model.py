@@ -24,12 +24,10 @@ class PackagedModel:
     name: str
     licence: str  # SPDX identifier
     attribution: str
-    data: str  # what the weights were trained on, in a phrase
 
 
 PACKAGED = {model.name: model for model in (
-    PackagedModel("t2mjax-small", "Apache-2.0", "NVIDIA (the Kimodo example clips); t2mjax contributors",
-                  "the 8 Kimodo example clips, Apache-2.0"),
+    PackagedModel("t2mjax-small", "Apache-2.0", "NVIDIA (the Kimodo example clips); t2mjax contributors"),
 )}
 DEFAULT = "t2mjax-small"
 NAME = DEFAULT
@@ -112,4 +110,3 @@ def limits(bundle_dir):
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"bundle {bundle_dir}: its controller's limits cannot be read ({type(error).__name__}: "
                          f"{error})") from None
-
