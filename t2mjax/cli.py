@@ -274,8 +274,9 @@ def _add_model(parser):
     from t2mjax import default_model  # json only
 
     parser.add_argument("--model", choices=default_model.names(), default=None,
-                        help=f"a packaged model instead of the default {default_model.DEFAULT}, e.g. the "
-                             f"Apache-2.0 t2mjax-small (README: models and licences)")
+                        help=f"a packaged model by name instead of the default {default_model.DEFAULT}; weights' "
+                             f"licences: " + ", ".join(f"{m.name} {m.licence}" for m in default_model.PACKAGED.values())
+                             + " (README: models and licences)")
 
 
 def _add_bundle(parser):
