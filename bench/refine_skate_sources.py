@@ -73,7 +73,7 @@ def objective_means(refined_clips):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--dataset", default="runs/corpus-bandai")
-    parser.add_argument("--bundle", default=str(REPO / "t2mjax" / "models" / "t2mjax-small"))
+    parser.add_argument("--bundle", default=str(REPO / "t2mjax" / "weights" / "t2mjax-small"))
     parser.add_argument("--every", type=int, default=5, help="one clip of every N-th content x style cell")
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--skate-weight", type=float, default=None,

@@ -28,7 +28,7 @@ import zipfile
 
 import numpy as np
 
-from convert.table import KeyConsumer
+from t2mjax.persistence.key_table import KeyConsumer
 from convert.torch_io import load_state_dict, md5sum
 from t2mjax.persistence import checkpoint, components
 from t2mjax.text.clip import CLIPTextConfig

@@ -23,7 +23,7 @@ import sys
 
 import numpy as np
 
-from convert.table import KeyConsumer
+from t2mjax.persistence.key_table import KeyConsumer
 from convert.torch_io import KNOWN_MD5, TRUST_FLAG, load_state_dict, md5sum
 from t2mjax.persistence import checkpoint, components
 from t2mjax import gpt

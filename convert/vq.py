@@ -22,7 +22,7 @@ import jax
 import numpy as np
 
 from convert import torch_io
-from convert.table import KeyConsumer
+from t2mjax.persistence.key_table import KeyConsumer
 from t2mjax.persistence import checkpoint, components
 from t2mjax import vq
 from t2mjax.core import argtypes
