@@ -5,6 +5,8 @@ import pathlib
 import jax
 import pytest
 
+pytest_plugins = ["tests.module_calls"]  # --every-module-called: the fast tier's coverage check
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # CI lays shared/ beside the clone; T2MJAX_SHARED points elsewhere when needed.
 SHARED = pathlib.Path(os.environ.get("T2MJAX_SHARED", REPO.parent / "shared"))
@@ -42,10 +44,26 @@ def single_torch_thread():
     torch.set_num_threads(threads)
 
 
+# Past this resident size (GB) the compiled executables are dropped after a test module; below it they are kept, so
+# that the modules sharing the tiny bundle's engine passes compile them once per run instead of once each.
+CACHE_LIMIT_GB = float(os.environ.get("T2MJAX_TEST_CACHE_GB", "3"))
+
+
+def _resident_gb():
+    """This process' resident memory in GB (Linux /proc), or None where it cannot be read."""
+    try:
+        pages = int(pathlib.Path("/proc/self/statm").read_text().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    return pages * os.sysconf("SC_PAGE_SIZE") / 1e9
+
+
 @pytest.fixture(autouse=True, scope="module")
 def _free_compiled_code():
-    """Drop jax's compiled executables after each test module: the suite compiles thousands of programs, and
-    keeping them all in one process grew it past 8 GB (and once crashed XLA's compiler)."""
+    """Drop jax's compiled executables after a test module once the process is large: the suite compiles thousands
+    of programs, and keeping them all in one process grew it past 8 GB (and once crashed XLA's compiler)."""
     yield
-    jax.clear_caches()
-    gc.collect()
+    resident = _resident_gb()
+    if resident is None or resident > CACHE_LIMIT_GB:
+        jax.clear_caches()
+        gc.collect()

@@ -9,8 +9,12 @@ import sys
 import time
 
 import numpy as np
+import pytest
 
 from tests.conftest import REPO
+
+# Slow tier: batch subprocesses interrupted and resumed.
+pytestmark = pytest.mark.slow
 
 JOBS, BAD = 200, 10
 

@@ -78,6 +78,7 @@ def test_windows_cover_the_clip_and_pad_a_short_one():
     assert short.shape == (1, 4, 369) and np.array_equal(short[0, 3], clip[2])
 
 
+@pytest.mark.slow  # trains an evaluator
 def test_trained_component_records_its_held_out_accuracy(evaluator_dir):
     component = components.load(evaluator_dir, kind="motion_evaluator")
     assert component.config.contents == ("walk", "run") and component.config.styles == ("elderly", "normal")
@@ -87,6 +88,7 @@ def test_trained_component_records_its_held_out_accuracy(evaluator_dir):
     np.testing.assert_array_less(0.0, np.asarray(component.variables["stats"]["std"]))
 
 
+@pytest.mark.slow  # trains an evaluator
 def test_eval_reports_body_fidelity_and_gifs(datasets, evaluator_dir, capsys):
     out = datasets / "eval_labelled"
     code = cli.main(["eval", "--dataset", str(datasets / "labelled"), "--out", str(out), *EVAL,
@@ -102,6 +104,7 @@ def test_eval_reports_body_fidelity_and_gifs(datasets, evaluator_dir, capsys):
     assert len(list((out / "gifs").glob("*.gif"))) == 1 and "![" in text
 
 
+@pytest.mark.slow  # trains an evaluator
 def test_eval_without_labels_runs_the_path_metrics_then_names_what_is_missing(datasets, evaluator_dir, capsys):
     out = datasets / "eval_plain"
     code = cli.main(["eval", "--dataset", str(datasets / "plain"), "--out", str(out), *EVAL,

@@ -192,6 +192,7 @@ def test_bad_save_arguments(tmp_path, parts):
     assert not (tmp_path / "b").exists()
 
 
+@pytest.mark.slow  # a subprocess
 def test_loading_never_needs_torch_or_transformers(saved):
     code = ("import sys; sys.modules['torch'] = None; sys.modules['transformers'] = None\n"
             "from t2mjax.engine import Engine\n"
@@ -205,6 +206,7 @@ def test_loading_never_needs_torch_or_transformers(saved):
     assert result.stdout.strip().splitlines()[-1] == str(sorted(set(bundle.COMPONENTS) - {"text", "minilm"}))
 
 
+@pytest.mark.slow  # a subprocess
 def test_the_demo_synthetic_bundle_is_built_and_runs_without_torch(tmp_path):
     code = ("import sys; sys.modules['torch'] = None; sys.modules['transformers'] = None\n"
             "import jax\n"

@@ -16,6 +16,7 @@ from tests.conftest import REPO
 SUBCOMMANDS = ("convert", "setup", "generate", "batch", "render", "train", "demo")
 
 
+@pytest.mark.slow  # a subprocess
 def test_module_help_without_torch_or_jax():
     # None in sys.modules makes any import of torch or jax fail, as in an install without them.
     code = ("import runpy, sys; sys.modules['torch'] = None; sys.modules['jax'] = None; "

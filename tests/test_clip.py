@@ -16,6 +16,8 @@ from t2mjax import buckets, clip
 from t2mjax.clip import CLIPTextConfig
 from t2mjax.testing.configs import tiny_clip
 
+pytestmark = pytest.mark.torch
+
 TINY = tiny_clip()
 
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])

@@ -15,6 +15,9 @@ from t2mjax import buckets, constraints
 from t2mjax.engine import Engine
 from tests.synthetic_assets import session_bundle
 
+# Slow tier: a compile-count test.
+pytestmark = pytest.mark.slow
+
 BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 GENERATIONS = 50
 T_RANGE = (20, 600)

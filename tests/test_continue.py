@@ -120,6 +120,7 @@ def test_new_waypoints_are_hit_as_well_as_by_a_fresh_generate(engine, clip):
         assert joined.valid_len == frame + NEW_FRAMES
 
 
+@pytest.mark.slow  # counts compilations
 def test_no_recompilation_across_frames_and_waypoint_counts(engine, clip):
     _continue(engine, clip, 100)
     before = engine.signatures

@@ -9,6 +9,8 @@ import torch
 from t2mjax import controller as ctrl
 from t2mjax.testing.configs import tiny_controller
 
+pytestmark = pytest.mark.torch
+
 CFG = tiny_controller()
 rollout_jit = jax.jit(ctrl.rollout, static_argnames=("cfg", "num_steps"))
 
@@ -93,6 +95,7 @@ def test_jit_equals_no_jit(params):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.slow  # counts compilations
 def test_shorter_T_and_fewer_waypoints_reuse_the_compiled_scan(params):
     caption, waypoints, mask = _inputs(CFG, T=30)
     P_full, head_full, delta_full = run(params, caption, waypoints, mask, 30)

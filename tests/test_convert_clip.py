@@ -19,6 +19,8 @@ from t2mjax import components
 from t2mjax.clip import VIT_B32, encode_text
 from t2mjax.tokenizer import tokenize
 
+pytestmark = pytest.mark.torch
+
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])
 PARITY_ATOL = 1e-4  # the bound on the max abs difference, fp32 on CPU
 

@@ -13,6 +13,8 @@ from t2mjax import controller as ctrl
 from t2mjax.testing.configs import tiny_controller
 from tests.reference.controller import ReferenceController
 
+pytestmark = pytest.mark.torch
+
 
 def _save(module, path):
     os.makedirs(os.path.dirname(path), exist_ok=True)

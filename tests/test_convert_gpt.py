@@ -13,6 +13,8 @@ from t2mjax import checkpoint, components, gpt
 from t2mjax.testing.configs import tiny_gpt
 from tests.reference import gpt as reference
 
+pytestmark = pytest.mark.torch
+
 CFG = tiny_gpt()
 
 

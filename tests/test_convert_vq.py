@@ -13,6 +13,8 @@ from convert import vq as convert_vq
 from t2mjax import checkpoint, components, vq
 from tests.reference.vq import ReferenceVQVAE
 
+pytestmark = pytest.mark.torch
+
 TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24)
 
 

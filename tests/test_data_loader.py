@@ -86,6 +86,7 @@ def test_resume_from_json_state_equals_uninterrupted(dataset):
     _assert_batches_equal(_take(resumed, 4), expected)
 
 
+@pytest.mark.slow  # worker processes
 def test_worker_processes_give_the_same_batches_and_resume(dataset):
     serial = _take(iter(loader.controller_loader(dataset, window=60, batch_size=4, seed=5)), 6)
     pipeline = loader.controller_loader(dataset, window=60, batch_size=4, seed=5, worker_count=2)

@@ -182,8 +182,23 @@ def _check_skeleton(app, frame):
     np.testing.assert_allclose(app.view.joints.points, joints, atol=1e-6, rtol=0)
 
 
+def _forty_frame_curve(app):
+    """Each generating test sets the GUI state it needs itself (40 frames, a 5-waypoint curve, constraints on), so
+    that it passes alone and in any order, not only after test_waypoints_through_the_gui."""
+    app.no_constraints.value = False
+    app.frames_slider.value = 40
+    app.build_trajectory("curve_left", 5, 2.0, 0.5)
+
+
+def _generated_clip(app):
+    _forty_frame_curve(app)
+    app.seed_input.value = 3
+    return app.generate()
+
+
 def test_generate_scrub_continue_export(app):
-    assert len(app.waypoints) == 5  # the trajectory of the previous test
+    _forty_frame_curve(app)
+    assert len(app.waypoints) == 5
     app.seed_input.value = 3
     app.generate_button.value = True
     assert "generated 40 frames" in app.status.content, app.status.content
@@ -241,6 +256,7 @@ def test_generate_scrub_continue_export(app):
 
 
 def test_no_constraints_uses_the_model_path(app):
+    _forty_frame_curve(app)
     app.no_constraints.value = True
     try:
         clip = app.generate()
@@ -273,7 +289,7 @@ def test_no_constraints_uses_the_model_path(app):
 def test_align_to_puts_frame_zero_at_the_given_root_and_heading(app):
     from t2mjax import motion
 
-    features = app.clip.features
+    features = _generated_clip(app).features
     aligned = session.align_to(features, (2.0, -3.0), 1.0)
     np.testing.assert_allclose(aligned[0, [0, 2]], [2.0, -3.0], atol=1e-5, rtol=0)
     heading = np.asarray(motion.heading_angle(aligned))
@@ -290,7 +306,7 @@ def test_align_to_puts_frame_zero_at_the_given_root_and_heading(app):
 def test_autoplay_advances_the_frame(app):
     import time
 
-    assert app.clip.num_frames >= 2
+    assert _generated_clip(app).num_frames >= 2
     app.set_frame(0)
     app.autoplay.value = True
     try:

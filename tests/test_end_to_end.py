@@ -10,9 +10,13 @@ import os
 import imageio.v2 as imageio
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax import bvh, cli, clip, constraints, controller, kinematics, motion, skeleton, tokenizer
 from t2mjax.engine import Engine
+
+# Slow tier: convert, generate and batch end to end.
+pytestmark = pytest.mark.slow
 
 CAPTION = "a neutral paced forward walk from start to finish"
 WAYPOINTS = "0,0,0;100,1.5,4;199,0,8"

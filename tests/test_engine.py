@@ -59,6 +59,7 @@ def test_batch_shapes_and_root_on_path(batch_result):
     _check_body_length_rule(batch_result, LENGTHS)
 
 
+@pytest.mark.slow  # counts compilations
 def test_no_recompilation_within_a_bucket_and_caption_cache(engine, batch_result):
     before = engine.signatures
     jit_cache = pipeline.first_pass_jit._cache_size()
@@ -86,6 +87,7 @@ def test_no_recompilation_within_a_bucket_and_caption_cache(engine, batch_result
     np.testing.assert_array_equal(features[1], engine.encode(["a person walks forward"])[0])
 
 
+@pytest.mark.slow  # a subprocess
 def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp_path):
     out = tmp_path / "four.npz"
     script = (

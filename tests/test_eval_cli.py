@@ -32,6 +32,7 @@ def run(argv, capsys):
     return code, captured.out, captured.err
 
 
+@pytest.mark.slow  # a subprocess
 def test_help_names_every_system_and_mode_without_importing_jax():
     code = ("import sys; sys.modules['jax'] = None; sys.modules['numpy'] = None; from t2mjax import cli; "
             "cli.build_parser().parse_args(['eval', '--help'])")

@@ -11,6 +11,9 @@ from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import runner
 from tests.eval_helpers import clip_dataset, tiny_controller_dir
 
+# Slow tier: a compile-count test.
+pytestmark = pytest.mark.slow
+
 FRAMES = 64
 SYSTEMS = ["gt", "recompose-gt", "controller", "naive"]
 BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT

@@ -18,6 +18,9 @@ from tests.numpy_init import random_variables
 from tests.reference import gpt as reference_gpt
 from tests.reference.vq import ReferenceVQVAE
 
+# Slow tier: exports.
+pytestmark = pytest.mark.slow
+
 SPEC = (SHARED / "docs" / "T2M_GPT_SPEC.md").read_text()
 VQ_TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24, depth=2)
 

@@ -17,6 +17,9 @@ from t2mjax.export import onnx_graphs
 from t2mjax.export import request as request_lib
 from tests.export_helpers import CAPTION, path, run_blocked, slowed_engine
 
+# Slow tier: exports.
+pytestmark = pytest.mark.slow
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 T, FRAMES, K = 60, 64, 16
 LONG = "0,0,0;30,0.5,1.5;59,0,3"  # the slowed body needs both follow-up rounds for it

@@ -13,6 +13,9 @@ from t2mjax.export import request as request_lib
 from t2mjax.export import stablehlo
 from tests.export_helpers import CAPTION, path, run_blocked, slowed_engine
 
+# Slow tier: exports.
+pytestmark = pytest.mark.slow
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = REPO / "examples" / "stablehlo_generate.py"
 T, FRAMES, K = 60, 64, 16  # the ONNX test's bucket: in one pytest process the engine's passes compile once

@@ -13,6 +13,8 @@ from tests.conftest import SHARED
 from tests.gpt_helpers import build, random_inputs, reference_logits
 from tests.reference import gpt as reference
 
+pytestmark = pytest.mark.torch
+
 pytestmark = pytest.mark.usefixtures("single_torch_thread")
 CFG = tiny_gpt()
 SPEC = SHARED / "docs" / "T2M_GPT_SPEC.md"

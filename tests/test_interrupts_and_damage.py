@@ -15,6 +15,9 @@ from tests.cli_helpers import run_main as run
 from tests.eval_helpers import clip_dataset
 from train import loop
 
+# Slow tier: trains, interrupts, exports.
+pytestmark = pytest.mark.slow
+
 CLIPS = ("05_root_path", "06_root_waypoints")
 VQ_ARGS = ["--window", "16", "--batch-size", "4", "--nb-code", "16", "--code-dim", "8", "--width", "16", "--depth",
            "1", "--log-every", "1", "--no-progress"]

@@ -14,6 +14,8 @@ from t2mjax import components
 from t2mjax.captions import SentenceEncoder
 from tests.reference import minilm as reference
 
+pytestmark = pytest.mark.torch
+
 WEIGHTS = convert_minilm.WEIGHTS
 
 

@@ -9,6 +9,8 @@ from t2mjax import minilm
 from t2mjax.captions import SentenceEncoder
 from tests.reference import minilm as reference
 
+pytestmark = pytest.mark.torch
+
 ATOL = 1e-5
 LONG = " ".join(["the person walks forward slowly, then turns left and jogs back to where they started"] * 20)
 

@@ -17,6 +17,9 @@ from t2mjax import cli, outputs, render, staged_files, video
 from tests.cli_helpers import run_main as run
 from tests.conftest import REPO
 
+# Slow tier: subprocesses under file-size limits, ffmpeg.
+pytestmark = pytest.mark.slow
+
 # The child limits its own file sizes, then runs `t2mjax ARGS`; every file it writes may hold at most LIMIT bytes.
 LIMITED = ("import resource, runpy, signal, sys; limit = int(sys.argv.pop(1)); "
            "signal.signal(signal.SIGXFSZ, signal.SIG_IGN); resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit)); "

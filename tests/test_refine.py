@@ -149,6 +149,7 @@ def test_degenerate_inputs_give_finite_results(bodies):
         refine.refine(jax.tree_util.tree_map(lambda x: x[:, :1] if x.ndim > 1 else x, single), objectives.DEFAULT)
 
 
+@pytest.mark.slow  # counts compilations
 def test_steps_and_weights_compile_nothing_new(placement, refined):
     heavier = objectives.with_weights(objectives.DEFAULT, {"foot_skate": 10.0, "waypoint_error": 1.0})
     moved = placement.replace(P=placement.P + 0.1)  # other values, the same shapes

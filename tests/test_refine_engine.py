@@ -95,6 +95,7 @@ def test_clips_refine_cannot_rerun_are_refused(engine, clips, tmp_path):
         engine.refine(clips, weights={"skate": 1.0})
 
 
+@pytest.mark.slow  # counts compilations
 def test_other_clips_steps_and_weights_in_the_same_buckets_compile_nothing(engine, clips):
     engine.refine(clips, steps=5)  # warm: the 64-frame bucket, two rows
     others = engine.generate(["a person runs", "a person waves"], [constraints.parse_waypoints("0,0,0;30,0.5,1"),

@@ -15,6 +15,7 @@ CLIP = EXAMPLES / "06_root_waypoints"
 pytestmark = pytest.mark.filterwarnings(r"ignore:os\.fork\(\) was called:RuntimeWarning")
 
 
+@pytest.mark.slow  # a subprocess
 def test_rendering_stays_an_optional_extra():
     code = (
         "import sys, t2mjax, t2mjax.constraints, t2mjax.metrics, t2mjax.render; "
@@ -26,6 +27,7 @@ def test_rendering_stays_an_optional_extra():
     assert result.returncode == 0, result.stderr
 
 
+@pytest.mark.slow  # ffmpeg
 def test_mp4_and_gif_of_a_shared_clip(tmp_path):
     joints = np.load(CLIP / "motion.npz")["posed_joints"]
     T = len(joints)

@@ -14,6 +14,8 @@ from t2mjax.sampling import SamplerOptions, choose_tokens, row_keys, sample_loop
 from t2mjax.testing.configs import tiny_gpt
 from tests.gpt_helpers import build, reference_logits
 
+pytestmark = pytest.mark.torch
+
 pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 ALPHA = 1e-3  # significance level of the distribution tests; seeds are fixed, so results are reproducible

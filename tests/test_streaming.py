@@ -111,6 +111,7 @@ def test_streamed_frames_equal_generate_through_follow_up_rounds(engine, scale):
         assert chunks[0].round == 0 and chunks[0].tokens < len(clip.tokens)
 
 
+@pytest.mark.slow  # counts compilations
 def test_no_compilation_between_chunks(engine):
     # Count XLA compilations while the chunks of a stream come out: a new frame bucket (128) with follow-up
     # rounds, so every piece compiles for the first time in this stream, before its first chunk or never.

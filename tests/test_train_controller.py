@@ -131,6 +131,7 @@ def test_errors_are_clear(dataset_dir, monkeypatch):
         controller_captions.build("clip", ["a person walks"], 16, bundle_dir="some-bundle")
 
 
+@pytest.mark.slow  # trains and exports
 def test_a_short_run_resumes_and_exports(dataset_dir, tmp_path):
     # A schedule of its own length, so a longer budget resumes the same run; 12 procedural evaluation paths,
     # as many as clip3's held-out windows (6 and 6 mirrored), so both evaluation sets share one compile.

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.test_util import check_grads
+import pytest
 
 from t2mjax import angles, metrics, motion
 from t2mjax.testing import synthetic
@@ -61,6 +62,7 @@ def test_a_path_twice_as_fast_and_a_turned_facing():
     np.testing.assert_allclose(turned["facing_gap"], 0.5 * 0.05 ** 2 / body_losses.HUBER_ANGLE, rtol=1e-3)
 
 
+@pytest.mark.slow  # trains
 def test_check_grads_through_a_training_step_with_the_body_terms():
     T = 10
     ccfg = tiny_controller(caption_dim=8, max_frames=16, max_waypoints=T)

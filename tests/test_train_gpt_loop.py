@@ -12,6 +12,9 @@ from train import controller_captions, loop, optim
 from train import gpt as train_gpt
 from train import vq as train_vq
 
+# Slow tier: training loops.
+pytestmark = pytest.mark.slow
+
 VQ_OPTIM = optim.OptimConfig(lr=3e-3, b1=0.9, b2=0.99, weight_decay=0.0)
 FAST = optim.OptimConfig(lr=3e-3, b1=0.5, b2=0.9, weight_decay=1e-6, milestones=(8,), gamma=0.5)
 FIT_STEPS = 120

@@ -14,6 +14,8 @@ from tests.reference import gpt as reference_gpt
 from tests.reference import gpt_objective as reference
 from train import gpt_objective, optim, steps
 
+pytestmark = pytest.mark.torch
+
 CFG = tiny_gpt()  # block 12: 11 input tokens after the condition
 LOSS_ATOL, GRAD_ATOL = 1e-5, 1e-4  # the bounds
 # The published objective on raw rows: pkeep 0.5 and the dataset's 1/3 head/tail drop.

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax import gpt, sampling
 from t2mjax.data import transforms
@@ -10,6 +11,8 @@ from t2mjax.testing.configs import tiny_gpt
 from tests.numpy_init import random_variables
 from tests.reference import gpt_objective as reference
 from train import gpt_objective, optim, steps
+
+pytestmark = pytest.mark.torch
 
 CFG = tiny_gpt()  # block 12: 11 input tokens after the condition
 STANDARD = gpt_objective.GPTObjective(edge_drop_prob=1 / 3)  # the published rule, applied to raw rows
@@ -94,6 +97,7 @@ def test_plans_follow_the_published_and_windowed_rules():
     assert held_out["keep"].all() and not held_out["offset"].any() and np.all(held_out["length"] == 40)
 
 
+@pytest.mark.slow  # trains
 def test_windowed_training_teaches_what_the_sliding_sampler_asks():
     """A cycle of 7 codes in rows of 200 (far longer than the 11-token block): trained on windows, the model
     continues the cycle through the sampler's refills (each re-prefill starts the context mid-cycle at position 1).

@@ -2,8 +2,12 @@
 
 import jax
 import numpy as np
+import pytest
 
 from tests import parallel_curve
+
+# Slow tier: parallel training.
+pytestmark = pytest.mark.slow
 
 STEPS = 20
 ATOL = 1e-5  # the bound on the loss curves

@@ -3,8 +3,12 @@ gives the 1-device loss curves (train/parallel.py)."""
 
 import jax
 import numpy as np
+import pytest
 
 from tests import parallel_curve
+
+# Slow tier: parallel training in processes.
+pytestmark = pytest.mark.slow
 
 STEPS = 20
 ATOL = 1e-5  # the issue's bound on the loss curves

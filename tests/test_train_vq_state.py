@@ -77,6 +77,7 @@ def test_aligned_mpjpe_ignores_root_drift_and_bone_error_sees_stretched_bones(ex
                                100 * np.abs(stretch).mean() / (motion.J - 1), rtol=1e-4)
 
 
+@pytest.mark.slow  # trains
 def test_state_saves_and_restores_with_orbax_and_resumes_identically(tmp_path):
     cfg = vq.VQConfig(**SMALL)
     tcfg = steps.VQTrainConfig(vq_objective.VQObjective((4, 5, 6)), OPTIM)

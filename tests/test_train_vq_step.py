@@ -12,6 +12,8 @@ from tests.reference import vq_objective as reference
 from tests.reference.vq import ReferenceVQVAE
 from train import optim, steps, vq_objective
 
+pytestmark = pytest.mark.torch
+
 TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24, depth=2)
 LOSS_ATOL, GRAD_ATOL = 1e-5, 1e-4  # the bounds
 # Exercises every part of the schedule in three updates: two warm-up updates, then a milestone after one.

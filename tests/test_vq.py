@@ -13,6 +13,8 @@ from t2mjax import buckets, vq
 from tests.conftest import SHARED
 from tests.reference.vq import ReferenceVQVAE
 
+pytestmark = pytest.mark.torch
+
 SPEC = SHARED / "docs" / "T2M_GPT_SPEC.md"
 TOKEN_COUNTS = (1, 16, 49, 50, 150)
 BATCHES = (1, 8)
@@ -249,6 +251,7 @@ def test_ema_update_with_tiling_noise_matches_in_its_deterministic_parts():
         assert reset_noise.std() > 0.5 * noise_std, name
 
 
+@pytest.mark.slow  # counts compilations
 def test_decode_padded_compiles_once_per_bucket_and_equals_unpadded(tiny_263):
     ref, variables, cfg = tiny_263
     rng = np.random.default_rng(16)
