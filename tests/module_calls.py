@@ -41,6 +41,9 @@ class CalledModules:
                 self.called.add(code.co_filename)
 
 
+_HOOK = pytest.StashKey[CalledModules]()
+
+
 def pytest_addoption(parser):
     parser.addoption("--every-module-called", action="store_true",
                      help="fail unless a function of every t2mjax/ module was called during the run")
@@ -62,6 +65,7 @@ def pytest_sessionfinish(session, exitstatus):
     threading.setprofile(None)
     never = sorted(name for path, name in library_modules_with_functions().items() if path not in hook.called)
     reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    reporter.ensure_newline()
     if never:
         reporter.write_line(f"--every-module-called: no function of these {len(never)} modules ran: "
                             + ", ".join(never), red=True)
@@ -69,6 +73,3 @@ def pytest_sessionfinish(session, exitstatus):
     else:
         reporter.write_line(f"--every-module-called: a function of each of the "
                             f"{len(library_modules_with_functions())} library modules ran", green=True)
-
-
-_HOOK = pytest.StashKey[CalledModules]()
