@@ -44,6 +44,21 @@ def single_torch_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _child_processes_share_compiled_code(tmp_path_factory):
+    """The command-line tests' child interpreters compile the same tiny engine again and again: a persistent
+    compilation cache named in the environment they inherit lets each load what an earlier one compiled. This
+    process read its jax config at import, so it keeps no such cache and its compile counts are unchanged."""
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the developer's own cache: left as it is
+        yield
+        return
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax-compilation-cache"))
+    try:
+        yield
+    finally:
+        del os.environ["JAX_COMPILATION_CACHE_DIR"]
+
+
 # Past this resident size (GB) the compiled executables are dropped after a test module; below it they are kept, so
 # that the modules sharing the tiny bundle's engine passes compile them once per run instead of once each.
 CACHE_LIMIT_GB = float(os.environ.get("T2MJAX_TEST_CACHE_GB", "3"))

@@ -28,8 +28,10 @@ LIMITED = ("import resource, runpy, signal, sys; limit = int(sys.argv.pop(1)); "
 
 def t2mjax(*args, limit=None, wait=True):
     command = [sys.executable, "-c", LIMITED, str(limit or 2 ** 40), *map(str, args)]
-    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    if limit is not None:  # reads the tests' compilation cache but writes no entry that the limit would truncate
+        env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1e9"
+    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     if not wait:
         return process
     out, err = process.communicate(timeout=600)
