@@ -18,8 +18,7 @@ from tests.numpy_init import random_variables
 from tests.reference import gpt as reference_gpt
 from tests.reference.vq import ReferenceVQVAE
 
-# Slow tier: exports.
-pytestmark = pytest.mark.slow
+pytestmark = pytest.mark.torch
 
 SPEC = (SHARED / "docs" / "T2M_GPT_SPEC.md").read_text()
 VQ_TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24, depth=2)
@@ -95,6 +94,7 @@ def test_gpt_keys_are_the_spec_listing():
     assert list(released) == want
 
 
+@pytest.mark.slow  # exports PyTorch files
 @pytest.mark.parametrize("quantizer", ["ema_reset", "orig"])
 def test_vq_round_trip_through_torch_is_the_identity(tmp_path, quantizer):
     cfg = vq.VQConfig(**VQ_TINY, quantizer=quantizer)
@@ -114,6 +114,7 @@ def test_vq_round_trip_through_torch_is_the_identity(tmp_path, quantizer):
         export_vq.save(path, variables, cfg)
 
 
+@pytest.mark.slow  # exports PyTorch files
 def test_gpt_export_loads_strictly_gives_the_same_logits_and_converts_back(tmp_path):
     cfg = tiny_gpt()
     variables = _random_gpt(cfg)
@@ -144,6 +145,7 @@ def test_gpt_export_loads_strictly_gives_the_same_logits_and_converts_back(tmp_p
     _assert_bitwise(back, variables)
 
 
+@pytest.mark.slow  # exports PyTorch files
 def test_cli_exports_components_and_copies_the_unused_table(tmp_path, capsys):
     cfg = tiny_gpt()
     variables = _random_gpt(cfg, seed=3)
