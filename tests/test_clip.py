@@ -17,6 +17,8 @@ from t2mjax.text import clip
 from t2mjax.text.clip import CLIPTextConfig
 from t2mjax.testing.configs import tiny_clip
 
+pytestmark = pytest.mark.torch
+
 TINY = tiny_clip()
 
 CLIP_DIR = pathlib.Path(importlib.util.find_spec("clip").submodule_search_locations[0])

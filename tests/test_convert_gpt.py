@@ -14,6 +14,8 @@ from t2mjax import gpt
 from t2mjax.testing.configs import tiny_gpt
 from tests.reference import gpt as reference
 
+pytestmark = pytest.mark.torch
+
 CFG = tiny_gpt()
 
 

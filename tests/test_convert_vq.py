@@ -14,6 +14,8 @@ from t2mjax.persistence import checkpoint, components
 from t2mjax import vq
 from tests.reference.vq import ReferenceVQVAE
 
+pytestmark = pytest.mark.torch
+
 TINY = dict(input_width=310, nb_code=32, code_dim=16, width=24)
 
 

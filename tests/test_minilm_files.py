@@ -15,6 +15,8 @@ from t2mjax.persistence import components
 from t2mjax.text.captions import SentenceEncoder
 from tests.reference import minilm as reference
 
+pytestmark = pytest.mark.torch
+
 WEIGHTS = convert_minilm.WEIGHTS
 
 
