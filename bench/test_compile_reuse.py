@@ -15,8 +15,8 @@ import time
 
 import jax
 
-from t2mjax import constraints
-from t2mjax.engine import Engine
+from t2mjax.geometry import constraints
+from t2mjax.runtime.engine import Engine
 from t2mjax.testing.synthetic import build_synthetic_bundle
 
 

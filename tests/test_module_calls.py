@@ -9,16 +9,16 @@ from tests.module_calls import LIBRARY, CalledModules, library_modules_with_func
 def test_every_module_that_defines_a_function_is_required_and_only_those():
     modules = library_modules_with_functions()
     names = set(modules.values())
-    assert {"t2mjax.engine", "t2mjax.pipeline", "t2mjax.demo.app", "t2mjax.data.cli"} <= names
+    assert {"t2mjax.runtime.engine", "t2mjax.runtime.pipeline", "t2mjax.demo.app", "t2mjax.data.cli"} <= names
     # The package's entry point and the constant-only modules have nothing to call.
-    assert "t2mjax.__main__" not in names and "t2mjax.results" not in names
+    assert "t2mjax.__main__" not in names and "t2mjax.runtime.results" not in names
     for path, name in modules.items():
         assert path.startswith(str(LIBRARY)) and path.endswith(".py"), path
         assert importlib.util.find_spec(name).origin == path, name
 
 
 def _run_as_library_file(source, hook):
-    """Run source as if it were t2mjax/angles.py's code (its file name), under the hook."""
+    """Run source as if it were t2mjax/geometry/angles.py's code (its file name), under the hook."""
     code = compile(source, str(LIBRARY / "angles.py"), "exec")
     previous = sys.getprofile()
     sys.setprofile(hook)
