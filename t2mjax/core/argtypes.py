@@ -69,16 +69,6 @@ def positive_float(text):
     return value
 
 
-def non_negative_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
 def non_negative_float(text):
     try:
         value = float(text)
