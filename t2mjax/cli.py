@@ -313,9 +313,9 @@ def _add_bundle(parser):
 
 
 def _add_view(parser):
-    from t2mjax.files import render  # numpy only: matplotlib is loaded when a frame is drawn
+    from t2mjax.files import views  # no numpy: building the parser imports neither numpy nor jax
 
-    parser.add_argument("--view", choices=render.VIEWS, default=render.DEFAULT_VIEW,
+    parser.add_argument("--view", choices=views.VIEWS, default=views.DEFAULT_VIEW,
                         help="how the mp4/gif looks: side (a camera following the body, the default) or top "
                              "(the ground plane from above)")
 

@@ -19,9 +19,8 @@ import numpy as np
 from t2mjax.geometry import skeleton
 from t2mjax.core import staged_files
 from t2mjax.geometry.constraints import ConstraintList
+from t2mjax.files.views import DEFAULT_VIEW, VIEWS
 
-VIEWS = ("top", "side")
-DEFAULT_VIEW = "side"
 FORMATS = (".mp4", ".gif")
 
 
