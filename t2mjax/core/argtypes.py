@@ -10,44 +10,42 @@ import pathlib
 import sys
 
 
-def positive_int(text):
+def _int_within(text, rule, within):
+    """An integer that `within(value)` accepts; the message quotes the text when it is no integer at all."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {value}")
+        raise argparse.ArgumentTypeError(f"must be {rule}, got {text!r}") from None
+    if not within(value):
+        raise argparse.ArgumentTypeError(f"must be {rule}, got {value}")
     return value
+
+
+def _number_within(text, parse, rule, within):
+    """parse(text) when it parses and `within` accepts it; the message always quotes the text as given."""
+    try:
+        value = parse(text)
+    except ValueError:
+        value = None
+    if value is None or not within(value):
+        raise argparse.ArgumentTypeError(f"must be {rule}, got {text!r}")
+    return value
+
+
+def positive_int(text):
+    return _int_within(text, "an integer >= 1", lambda value: value >= 1)
 
 
 def seed_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {text!r}") from None
-    if not 0 <= value < 2 ** 32:
-        raise argparse.ArgumentTypeError(f"must be an integer in [0, 2**32), got {value}")
-    return value
+    return _int_within(text, "an integer in [0, 2**32)", lambda value: 0 <= value < 2 ** 32)
 
 
 def port_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"must be an integer in [1, 65535], got {text!r}")
-    return value
+    return _number_within(text, int, "an integer in [1, 65535]", lambda value: 1 <= value <= 65535)
 
 
 def non_negative_int(text):
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
-    return value
+    return _int_within(text, "an integer >= 0", lambda value: value >= 0)
 
 
 def host_port(text):
@@ -60,23 +58,11 @@ def host_port(text):
 
 
 def positive_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
-    return value
+    return _number_within(text, float, "a finite number > 0", lambda value: math.isfinite(value) and value > 0)
 
 
 def non_negative_float(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text!r}")
-    return value
+    return _number_within(text, float, "a number >= 0", lambda value: value >= 0)
 
 
 def probability(text):
@@ -87,13 +73,7 @@ def probability(text):
 
 
 def fraction(text):
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not 0.0 <= value < 1.0:
-        raise argparse.ArgumentTypeError(f"must be a number in [0, 1), got {text!r}")
-    return value
+    return _number_within(text, float, "a number in [0, 1)", lambda value: 0.0 <= value < 1.0)
 
 
 def caption_text(text):
