@@ -18,7 +18,7 @@ import time
 import jax
 import numpy as np
 
-from bench.timing import machine, measure_interleaved
+from bench.timing import machine, machine_line, measure_interleaved, print_section
 from t2mjax.text import captions, clip, tokenizer
 
 
@@ -77,8 +77,7 @@ def main(argv=None):
         "",
         "    " + command,
         "",
-        f"Machine: {before['processor']}, {before['cpu_count']} CPUs, load average {before['load_average'][0]:.1f} "
-        f"before and {after['load_average'][0]:.1f} after (shared); jax {jax.__version__}. captions.CHUNK in "
+        f"{machine_line(before, after)}; jax {jax.__version__}. captions.CHUNK in "
         f"this code: {default_chunk}. Median ms (quartiles) from new caption strings to features:",
         "",
         "| batch | variant | ms | captions/s | runs |",
@@ -86,10 +85,7 @@ def main(argv=None):
         *rows,
         "",
     ])
-    print(text)
-    if args.out:
-        with open(args.out, "a") as handle:
-            handle.write("\n" + text)
+    print_section(text, args.out)
     return 0
 
 

@@ -118,6 +118,20 @@ def machine():
             "python": platform.python_version(), "processor": _cpu_model()}
 
 
+def machine_line(before, after):
+    """The opening of a results section: the CPU and the load before and after the run (machine() twice)."""
+    return (f"Machine: {before['processor']}, {before['cpu_count']} CPUs, load average {before['load_average'][0]:.1f} "
+            f"before and {after['load_average'][0]:.1f} after (shared)")
+
+
+def print_section(text, out=None):
+    """Print a markdown section, and append it to `out` when given (a results file gathers every run)."""
+    print(text)
+    if out:
+        with open(out, "a") as handle:
+            handle.write("\n" + text)
+
+
 def _cpu_model():
     try:
         with open("/proc/cpuinfo") as handle:

@@ -22,7 +22,7 @@ import jax
 import torch
 
 from bench.run import machine_peaks, xla_counts
-from bench.timing import machine, measure_interleaved
+from bench.timing import machine, machine_line, measure_interleaved, print_section
 from bench.train_steps import _sync, gpt_setup, vq_setup
 from tests.reference import gpt_objective as reference_gpt_objective
 from tests.reference import vq_objective as reference_vq_objective
@@ -150,8 +150,7 @@ def main(argv=None):
         "",
         "    " + command,
         "",
-        f"Machine: {before['processor']}, {before['cpu_count']} CPUs, load average {before['load_average'][0]:.1f} "
-        f"before and {after['load_average'][0]:.1f} after (shared); jax {jax.__version__}, torch {torch.__version__}. "
+        f"{machine_line(before, after)}; jax {jax.__version__}, torch {torch.__version__}. "
         f"Measured in this run: fp32 matmul {peaks['matmul_gflops']:.0f} GFLOP/s (2048^3 jnp matmul, median; "
         f"best {peaks['matmul_best_gflops']:.0f}).",
         "",
@@ -163,10 +162,7 @@ def main(argv=None):
         *rows,
         "",
     ])
-    print(text)
-    if args.out:
-        with open(args.out, "a") as handle:
-            handle.write("\n" + text)
+    print_section(text, args.out)
     return 0
 
 
