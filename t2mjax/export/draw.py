@@ -10,6 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from t2mjax.nn import sampling
+
 MANTISSA = 23  # float32
 ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))  # Threefry-2x32's rotation constants, alternating per 4 rounds
 PARITY = 0x1BD11BDA  # the key schedule's third word: k0 ^ k1 ^ PARITY
@@ -61,15 +63,10 @@ def choose(logits_BV, keys_B2, options, num_tokens, min_tokens, end_id):
     """sampling.choose_tokens (raw keys [B, 2]) with the END rule's min_tokens traced (one graph for every bucket)."""
     if options.top_p is not None:
         raise ValueError("options.top_p: the ONNX draw supports greedy, temperature and top_k sampling only")
-    logits_BV = logits_BV.astype(jnp.float32)
-    classes_V = jnp.arange(logits_BV.shape[-1])
-    logits_BV = jnp.where((classes_V == end_id) & (num_tokens < min_tokens), -jnp.inf, logits_BV)
+    logits_BV = sampling.end_masked(logits_BV, num_tokens < min_tokens, end_id)
     if options.greedy:
         return jnp.argmax(logits_BV, axis=-1).astype(jnp.int32)
-    logits_BV = logits_BV / options.temperature
-    if options.top_k is not None:
-        kth_B1 = jax.lax.top_k(logits_BV, options.top_k)[0][:, -1:]
-        logits_BV = jnp.where(logits_BV < kth_B1, -jnp.inf, logits_BV)
+    logits_BV = sampling.narrowed(logits_BV, options)  # top_p is refused above
     noise_BV = jax.vmap(lambda key: gumbel(key, logits_BV.shape[-1]))(keys_B2)
     return jnp.argmax(logits_BV + noise_BV, axis=-1).astype(jnp.int32)
 

@@ -71,14 +71,15 @@ def fold_rows(keys_B, data):
     return jax.vmap(jax.random.fold_in, in_axes=(0, None))(keys_B, data)
 
 
-def choose_tokens(logits_BV, keys_B, options, num_tokens, end_id):
-    """Pick one token per row from `logits_BV` with that row's key, given that `num_tokens` tokens already exist."""
+def end_masked(logits_BV, end_forbidden, end_id):
+    """float32 logits with END ruled out where `end_forbidden` (too few tokens yet for the END rule)."""
     logits_BV = logits_BV.astype(jnp.float32)
     classes_V = jnp.arange(logits_BV.shape[-1])
-    end_forbidden = num_tokens < options.min_tokens
-    logits_BV = jnp.where((classes_V == end_id) & end_forbidden, -jnp.inf, logits_BV)
-    if options.greedy:
-        return jnp.argmax(logits_BV, axis=-1).astype(jnp.int32)
+    return jnp.where((classes_V == end_id) & end_forbidden, -jnp.inf, logits_BV)
+
+
+def narrowed(logits_BV, options):
+    """Logits to draw from: divided by the temperature, then cut to top_k and to the top_p mass when set."""
     logits_BV = logits_BV / options.temperature
     if options.top_k is not None:
         kth_B1 = jax.lax.top_k(logits_BV, options.top_k)[0][:, -1:]
@@ -90,7 +91,15 @@ def choose_tokens(logits_BV, keys_B, options, num_tokens, end_id):
         kept_BV = mass_before_BV < options.top_p
         threshold_B1 = jnp.min(jnp.where(kept_BV, sorted_BV, jnp.inf), axis=-1, keepdims=True)
         logits_BV = jnp.where(logits_BV < threshold_B1, -jnp.inf, logits_BV)
-    return jax.vmap(jax.random.categorical)(keys_B, logits_BV).astype(jnp.int32)
+    return logits_BV
+
+
+def choose_tokens(logits_BV, keys_B, options, num_tokens, end_id):
+    """Pick one token per row from `logits_BV` with that row's key, given that `num_tokens` tokens already exist."""
+    logits_BV = end_masked(logits_BV, num_tokens < options.min_tokens, end_id)
+    if options.greedy:
+        return jnp.argmax(logits_BV, axis=-1).astype(jnp.int32)
+    return jax.vmap(jax.random.categorical)(keys_B, narrowed(logits_BV, options)).astype(jnp.int32)
 
 
 @struct.dataclass
