@@ -10,6 +10,7 @@ non-gradient collection 'vq_stats' (with `code_sum` and `code_count` while train
 `decode_padded` decodes clips of many lengths at one bucketed token count, masking every activation past each
 clip's end to zero before the next convolution: exactly torch's zero padding at a clip's true end, so padded
 decoding equals unpadded decoding of each clip (to float reassociation, ~1e-6).
+The convolutions are t2mjax/nn/linear_layers.py's Conv1D: nn.Conv's parameters, run as matmuls (faster to train).
 """
 
 import dataclasses
@@ -23,6 +24,7 @@ import numpy as np
 
 from t2mjax.core import buckets
 from t2mjax.nn import vq_quantizer
+from t2mjax.nn.linear_layers import Conv1D
 from t2mjax.core.config import DictConfig
 from t2mjax.nn.vq_quantizer import QUANTIZERS
 
@@ -155,12 +157,12 @@ def strip_prefixes(state):
 
 def _conv(features, in_features, kernel, name, stride=1, padding=0, dilation=1):
     bound = 1.0 / math.sqrt(in_features * kernel)
-    return nn.Conv(
+    return Conv1D(
         features,
-        kernel_size=(kernel,),
-        strides=(stride,),
-        padding=[(padding, padding)],  # explicit: 'SAME' would pad the k=4, s=2 convs asymmetrically
-        kernel_dilation=(dilation,),
+        kernel,
+        stride=stride,
+        padding=padding,  # explicit on both sides: 'SAME' would pad the k=4, s=2 convs asymmetrically
+        dilation=dilation,
         kernel_init=nn.initializers.variance_scaling(1.0 / 3.0, "fan_in", "uniform"),
         bias_init=lambda key, shape, dtype=jnp.float32: jax.random.uniform(key, shape, dtype, -bound, bound),
         name=name,
