@@ -76,8 +76,14 @@ def test_an_interrupted_batch_resumes_without_redoing_or_losing_work(tiny_bundle
     assert 40 <= len(done_before) < JOBS - BAD
     assert not list(out.glob(".*partial*"))
 
+    # A SIGKILLed run's half-written file (its pid is gone): the rerun removes it and says so.
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    stale = out / f".clip003.partial-{gone.pid}-0123abcd.npz"
+    stale.write_bytes(b"half")
     second = batch(jobs, tiny_bundle["bundle"], out)
     _, err = second.communicate(timeout=600)
+    assert not stale.exists() and f"removed 1 half-written file(s) that a killed run left in {out}" in err
     assert second.returncode == 1, err[-3000:]  # the bad jobs failed
     summary = err.strip().splitlines()[-1]
     assert summary == (f"t2mjax batch: {JOBS - BAD - len(done_before)} done, {len(done_before)} skipped (already "

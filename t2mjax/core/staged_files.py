@@ -11,7 +11,9 @@ import errno
 import fcntl
 import os
 import pathlib
+import re
 import secrets
+import shutil
 
 NAME_MAX_BYTES = 255  # one path component on Linux and macOS file systems
 # ".{stem}.partial-{pid}-{8 hex}{suffix}": the longest name made from a stem (pids stay below 2**22 = 7 digits).
@@ -34,6 +36,38 @@ def staging_path(final):
     """A hidden name beside `final`, unique to this process and call, with final's suffix (ffmpeg reads it)."""
     final = pathlib.Path(final)
     return final.with_name(f".{final.stem}.partial-{os.getpid()}-{secrets.token_hex(4)}{final.suffix}")
+
+
+# staging_path's names, and the old folder staged_directory retires before removing it.
+STAGING_NAME = re.compile(r"^\..+\.(partial|replaced)-(?P<pid>[0-9]+)-[0-9a-f]{8}(\.[^.]+)?$")
+
+
+def _process_alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process: alive
+        return True
+    return True
+
+
+def remove_stale_staging(directory):
+    """Remove the staging files and folders in `directory` whose process is gone (a run killed with SIGKILL or
+    a power cut cannot remove its own); returns their names. A live process' staging is left alone, so this is
+    safe beside other writers (a pid from another host that is alive here is kept too: conservative)."""
+    removed = []
+    directory = pathlib.Path(directory)
+    for entry in sorted(directory.iterdir()) if directory.is_dir() else []:
+        match = STAGING_NAME.match(entry.name)
+        if match is None or _process_alive(int(match["pid"])):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry, ignore_errors=True)
+        else:
+            entry.unlink(missing_ok=True)
+        removed.append(entry.name)
+    return removed
 
 
 def commit(staging, final, replace=False):
@@ -120,8 +154,6 @@ def check_new_directory(final, force, field="--out"):
 def staged_directory(final, replace=False):
     """Yield a hidden folder beside `final` to fill; on success it becomes `final` (the old one, with replace,
     is removed only after that), on failure it is removed. Never a mix of old and new files."""
-    import shutil
-
     final = pathlib.Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     staging = staging_path(final)

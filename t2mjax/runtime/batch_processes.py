@@ -152,6 +152,7 @@ def run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, fo
         if share.is_coordinator:
             try:
                 held.enter_context(staged_files.output_locks({"--out": lock_target}))
+                outputs.report_stale_staging(out_dir)
                 plan = outputs.plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
             except FileExistsError as error:  # another batch holds the folder
                 refusal, codes = error, np.full(len(jobs) + 1, REFUSED, np.int32)

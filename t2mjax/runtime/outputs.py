@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import pathlib
+import sys
 import tempfile
 
 import jax
@@ -340,6 +341,7 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
     # One batch per folder at a time: a second one is refused while this one runs, and the plan is made under
     # the lock, so it sees every file the batch before it finished.
     with staged_files.output_locks({"--out": out_dir / BATCH_LOCK_NAME}):
+        report_stale_staging(out_dir)
         to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
         report.skipped += [job["name"] for job in complete]
         report.failed += failed
@@ -347,6 +349,14 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
             run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
                      report, progress, view)
     return report
+
+
+def report_stale_staging(out_dir):
+    """Remove the half-written files a killed run left in the batch folder (the lock is held), saying so."""
+    removed = staged_files.remove_stale_staging(out_dir)
+    if removed:
+        print(f"t2mjax batch: removed {len(removed)} half-written file(s) that a killed run left in {out_dir}: "
+              f"{', '.join(removed[:3])}{' ...' if len(removed) > 3 else ''}", file=sys.stderr)
 
 
 def run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
