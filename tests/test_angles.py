@@ -82,6 +82,7 @@ def test_travel_heading_integrates_a_circle_and_holds_when_still():
     np.testing.assert_allclose(head[turn + 1:], 4 * np.pi, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_travel_heading_of_a_still_path_is_finite():
     head = angles.travel_heading(jnp.zeros((2, 6, 2)))
     np.testing.assert_array_equal(head, np.zeros((2, 6)))

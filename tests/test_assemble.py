@@ -74,6 +74,7 @@ def _args(parts, out, **overrides):
     return argv
 
 
+@pytest.mark.slow
 def test_a_bundle_without_clip_loads_and_says_the_engine_needs_text(parts, tmp_path, capsys):
     assert cli.main(_args(parts, tmp_path / "b")) == 0
     printed = capsys.readouterr().out
@@ -90,6 +91,7 @@ def test_a_bundle_without_clip_loads_and_says_the_engine_needs_text(parts, tmp_p
     assert loaded.sources["vq"]["file"] == "vq/component.json"
 
 
+@pytest.mark.slow
 def test_a_bundle_with_clip_and_delta_stats(parts, tmp_path, capsys):
     vq_for_delta = _component(tmp_path / "vq", "vq", tiny_vq(nb_code=16),
                               {"stats_digest": assemble.stats_digest(_stats(0.02))})
@@ -103,6 +105,7 @@ def test_a_bundle_with_clip_and_delta_stats(parts, tmp_path, capsys):
     assert loaded.layout["root_mode"] == "delta"
 
 
+@pytest.mark.slow
 def test_an_existing_bundle_is_replaced_only_with_force(parts, tmp_path, capsys):
     assert cli.main(_args(parts, tmp_path / "b")) == 0
     assert cli.main(_args(parts, tmp_path / "b")) == 1
@@ -116,10 +119,12 @@ def _error(parts, tmp_path, capsys, **overrides):
     return capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_components_of_the_wrong_kind_are_named(parts, tmp_path, capsys):
     assert "holds a 'gpt' component, expected 'vq'" in _error(parts, tmp_path, capsys, vq=parts["gpt"])
 
 
+@pytest.mark.slow
 def test_code_counts_widths_and_feature_sizes_must_agree(parts, tmp_path, capsys):
     gpt = _component(tmp_path / "gpt8", "gpt", tiny_gpt(num_vq=8, clip_dim=FEATURE))
     assert "vq.nb_code 16 must equal gpt.num_vq 8" in _error(parts, tmp_path, capsys, gpt=gpt)
@@ -132,6 +137,7 @@ def test_code_counts_widths_and_feature_sizes_must_agree(parts, tmp_path, capsys
         tmp_path / "gpt-any", "gpt", tiny_gpt(num_vq=16, clip_dim=FEATURE)))
 
 
+@pytest.mark.slow
 def test_a_vq_needs_the_stats_it_was_trained_with_and_a_gpt_its_vq(parts, tmp_path, capsys):
     err = _error(parts, tmp_path, capsys, stats=parts["delta_stats"])
     assert "are not the stats the VQ" in err
@@ -140,6 +146,7 @@ def test_a_vq_needs_the_stats_it_was_trained_with_and_a_gpt_its_vq(parts, tmp_pa
     assert "trained on the tokens of another VQ" in _error(parts, tmp_path, capsys, vq=other_vq)
 
 
+@pytest.mark.slow
 def test_missing_stats_files_and_an_fps_other_than_the_datasets(parts, tmp_path, capsys):
     partial = _write_stats(tmp_path / "partial", {k: v for k, v in _stats(1.4).items() if k != "ConstFill"})
     assert "lacks ['ConstFill.npy']" in _error(parts, tmp_path, capsys, stats=str(partial))
@@ -149,6 +156,7 @@ def test_missing_stats_files_and_an_fps_other_than_the_datasets(parts, tmp_path,
     assert "at 20.0 fps, the controller at 30.0 fps" in _error(parts, tmp_path, capsys, stats=str(stats_dir))
 
 
+@pytest.mark.slow
 def test_a_gpt_trained_on_seeded_features_gets_a_note_beside_a_clip_tower(parts, tmp_path, capsys):
     gpt = _component(tmp_path / "gpt", "gpt", tiny_gpt(num_vq=16, clip_dim=FEATURE),
                      {"caption_features": {"kind": "seeded", "captions": ["a"]}})
@@ -185,6 +193,7 @@ def table_parts(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_a_bundle_with_a_text_table_and_no_clip_generates(table_parts, tmp_path, capsys):
     assert cli.main(_args(table_parts, tmp_path / "b", text=table_parts["text"])) == 0
     printed = capsys.readouterr().out
@@ -197,6 +206,7 @@ def test_a_bundle_with_a_text_table_and_no_clip_generates(table_parts, tmp_path,
     assert TABLE_CAPTIONS[0] in clip.notes[0]
 
 
+@pytest.mark.slow
 def test_a_text_table_must_fit_the_gpt(table_parts, parts, tmp_path, capsys):
     clip_gpt = _component(tmp_path / "clip-gpt", "gpt", components.load(table_parts["gpt"]).config,
                           {"caption_features": {"kind": "clip"}})
@@ -212,6 +222,7 @@ def test_a_text_table_must_fit_the_gpt(table_parts, parts, tmp_path, capsys):
     assert "1 of the text table's captions are not among the GPT's training captions" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_clip_and_text_together_are_refused(table_parts, parts, tmp_path, capsys):
     with pytest.raises(SystemExit):
         cli.main(_args(table_parts, tmp_path / "b", text=table_parts["text"], clip=parts["clip"]))

@@ -47,6 +47,7 @@ def evaluator_dir(datasets):
     return out
 
 
+@pytest.mark.slow
 def test_body_features_do_not_see_the_path(examples_dir):
     """The same body turned and moved elsewhere (a different path) gives the same evaluator input."""
     joints = np.load(examples_dir / "05_root_path" / "motion.npz")["posed_joints"][:40]
@@ -120,6 +121,7 @@ def test_eval_without_labels_runs_the_path_metrics_then_names_what_is_missing(da
     assert len((out / "records.jsonl").read_text().splitlines()) == 4
 
 
+@pytest.mark.slow
 def test_per_cell_takes_at_most_n_clips_of_each_cell(datasets):
     labelled = store.MotionDataset(datasets / "labelled")
     assert labels_io.clips_per_cell(labelled, "test", 1) == ["05_root_path", "06_root_waypoints"]

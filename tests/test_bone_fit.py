@@ -47,6 +47,7 @@ def test_matches_the_tree_walk_and_keeps_root_and_directions(examples_dir, rest_
     assert np.min(cosine) > 1 - 1e-6
 
 
+@pytest.mark.slow
 def test_a_pose_on_the_skeleton_comes_back_unchanged(examples_dir, rest_joints):
     for name in CLIP_NAMES:
         joints = np.load(examples_dir / name / "motion.npz")["posed_joints"]
@@ -54,6 +55,7 @@ def test_a_pose_on_the_skeleton_comes_back_unchanged(examples_dir, rest_joints):
         assert np.abs(fitted - joints).max() < 1e-5, name
 
 
+@pytest.mark.slow
 def test_a_bone_of_zero_length_takes_the_rest_direction_with_finite_gradients(rest_joints):
     joints = rest_joints.copy()
     joints[24] = joints[23]  # LeftFoot onto LeftShin: the shin -> foot bone has no direction
@@ -63,6 +65,7 @@ def test_a_bone_of_zero_length_takes_the_rest_direction_with_finite_gradients(re
     assert np.isfinite(np.asarray(grad)).all()
 
 
+@pytest.mark.slow
 def test_the_decoded_body_is_on_the_skeleton(tiny_bundle):
     from t2mjax.runtime.engine import Engine
 

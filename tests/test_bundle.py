@@ -37,6 +37,7 @@ def saved(tmp_path_factory, parts):
     return directory
 
 
+@pytest.mark.slow
 def test_round_trip(saved, parts):
     loaded = bundle.load_bundle(saved)
     for name, (variables, cfg, meta) in parts.items():

@@ -92,6 +92,7 @@ def test_written_text_structure_and_angles(tmp_path, units, scale):
     np.testing.assert_allclose(local_from_text, local, atol=1e-4, rtol=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("units,scale", [("m", 1.0), ("cm", 100.0)])
 def test_round_trip_on_shared_clips(tmp_path, units, scale):
     assert len(CLIP_NAMES) == 8

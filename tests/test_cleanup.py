@@ -65,6 +65,7 @@ def _foot_figures(features):
     return foot_metrics_np.foot_skate(joints, contacts), foot_metrics_np.contact_consistency(joints, contacts)
 
 
+@pytest.mark.slow
 def test_numpy_foot_metrics_agree_with_t2mjax_metrics(batch):
     for row in (0, *list(batch["skating"])[:2]):
         features = jnp.asarray(batch["features"][row])
@@ -76,6 +77,7 @@ def test_numpy_foot_metrics_agree_with_t2mjax_metrics(batch):
 # ---------------------------------------------------------------- identity
 
 
+@pytest.mark.slow
 def test_clips_that_do_not_skate_come_back_unchanged(batch):
     for row in batch["clips"]:
         before, after = batch["features"][row], batch["out"][row]
@@ -86,6 +88,7 @@ def test_clips_that_do_not_skate_come_back_unchanged(batch):
         assert float(batch["report"].max_foot_correction_m[row]) < 1e-4
 
 
+@pytest.mark.slow
 def test_contacts_of_feet_in_the_air_are_dropped_and_not_pinned(batch):
     row = WALKING
     features = batch["features"][row].copy()
@@ -187,6 +190,7 @@ def test_pins_match_the_numpy_reference(batch):
     assert checked > 1000
 
 
+@pytest.mark.slow
 def test_pin_at_span_start_matches_the_numpy_reference(batch):
     rows = [row for row, (_, factor, facing) in batch["skating"].items() if factor == 1.5 and facing == "follow"]
     out, report = run_cleanup(jnp.asarray(batch["features"][rows]), valid_len=jnp.asarray(batch["valid_len"][rows]),
@@ -208,6 +212,7 @@ def test_held_tail_stays_a_copy_of_the_last_valid_frame(batch):
         np.testing.assert_array_equal(tail, np.broadcast_to(batch["out"][row, length - 1], tail.shape))
 
 
+@pytest.mark.slow
 def test_batched_equals_per_clip(batch):
     rows = [0, *list(batch["skating"])[::13], batch["degenerate"]["unreachable"]]
     for row in rows:
@@ -261,6 +266,7 @@ def test_a_single_frame_clip_comes_back_unchanged():
     assert any("single frame" in text for text in cleanup.report_messages(report)[0])
 
 
+@pytest.mark.slow
 def test_bad_inputs_name_the_field():
     features = jnp.zeros((10, motion.NUM_FEATURES))
     with pytest.raises(ValueError, match="features"):

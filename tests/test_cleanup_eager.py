@@ -3,11 +3,13 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax.geometry import cleanup, motion
 from tests.skate_cases import short_skating_clip
 
 
+@pytest.mark.slow
 def test_jit_matches_eager(examples_dir):
     features = jnp.asarray(short_skating_clip(examples_dir, 32))
     jitted, jitted_report = jax.jit(cleanup.cleanup)(features)

@@ -25,6 +25,7 @@ def _loss(weights, features):
     return loss, report
 
 
+@pytest.mark.slow
 def test_check_grads_float64(clip):
     with jax.enable_x64(True):
         features = jnp.asarray(clip, jnp.float64)
@@ -34,6 +35,7 @@ def test_check_grads_float64(clip):
         check_grads(loss, (features,), order=1, modes=["rev"], eps=1e-7, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_gradients_finite_in_float32_on_degenerate_inputs(clip):
     features = np.stack([clip] * 4).astype(np.float32)
     features[1, :, motion.CONTACTS] = 0.0  # no contacts

@@ -78,6 +78,7 @@ def test_layer_norm_matches_torch_on_a_large_mean():
     np.testing.assert_allclose(np.asarray(got), expected, atol=1e-3, rtol=0)
 
 
+@pytest.mark.slow
 def test_residual_block_matches_openai(openai_model_module):
     width, heads, tokens = 64, 4, 10
     torch.manual_seed(2)
@@ -129,6 +130,7 @@ def test_parameter_tree_mirrors_openai_names():
     assert count == 49408 * 512 + 77 * 512 + 12 * block_count + 1024 + 512 * 512  # 63.4 M, 37.8 M of them in blocks
 
 
+@pytest.mark.slow
 def test_jit_equals_no_jit():
     params = clip.init(jax.random.PRNGKey(0), TINY)
     ids = _random_ids(TINY, batch=3, seed=6)
@@ -138,6 +140,7 @@ def test_jit_equals_no_jit():
     chex.assert_trees_all_close(jitted, eager, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_batch_padding_changes_nothing_and_new_captions_do_not_recompile():
     params = clip.init(jax.random.PRNGKey(1), TINY)
     ids = _random_ids(TINY, batch=7, seed=7)

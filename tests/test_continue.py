@@ -48,6 +48,7 @@ def _consumed(clip, frame):
     return int(math.ceil(float(clip.tau[frame]) / 4))  # 4 body frames per token
 
 
+@pytest.mark.slow
 def test_the_past_is_kept_and_the_join_starts_where_the_clip_stands(engine, clip):
     frame = 90
     joined = _continue(engine, clip, frame)
@@ -76,6 +77,7 @@ def test_the_past_is_kept_and_the_join_starts_where_the_clip_stands(engine, clip
     assert again.tau[frame + 120] == pytest.approx(float(joined.tau[frame + 120]), abs=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame", [120, 12])
 def test_the_body_continues_the_tokens_it_had_consumed_under_the_new_caption(engine, clip, frame):
     # A caption feature far from the clip's: the random tiny GPT's logits then depend on it visibly.
@@ -108,6 +110,7 @@ def test_the_body_continues_the_tokens_it_had_consumed_under_the_new_caption(eng
     assert np.abs(path["new"] - path["old"]).max() > 1e-3
 
 
+@pytest.mark.slow
 def test_new_waypoints_are_hit_as_well_as_by_a_fresh_generate(engine, clip):
     for frame, seed in ((60, 3), (150, 4)):
         joined = _continue(engine, clip, frame, seed=seed)
@@ -137,6 +140,7 @@ def test_no_recompilation_across_frames_and_waypoint_counts(engine, clip):
     assert {name for name, _, _ in before} >= {"first_pass", "continue_pass"}
 
 
+@pytest.mark.slow
 def test_a_standing_continuation_gets_the_follow_up_rounds(tiny_bundle, clip):
     # Std 0 on root x / z: the decoded body never leaves its spot, so its travel is only the time term.
     standing = Engine.load(tiny_bundle["bundle"])

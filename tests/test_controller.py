@@ -70,6 +70,7 @@ def test_gru_cell_matches_torch():
     np.testing.assert_allclose(np.asarray(got), expected, atol=1e-6, rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_scan_equals_python_loop_over_the_step_function(params):
     caption, waypoints, mask = _inputs(CFG)
     T = 40
@@ -86,6 +87,7 @@ def test_scan_equals_python_loop_over_the_step_function(params):
         np.testing.assert_allclose(np.asarray(getattr(out, name)), expected, atol=1e-5, rtol=1e-5, err_msg=name)
 
 
+@pytest.mark.slow
 def test_jit_equals_no_jit(params):
     caption, waypoints, mask = _inputs(CFG, T=6)
     jitted = run(params, caption, waypoints, mask, 6, num_steps=6)
@@ -111,6 +113,7 @@ def test_shorter_T_and_fewer_waypoints_reuse_the_compiled_scan(params):
     np.testing.assert_allclose(np.asarray(head[:, :30]), np.asarray(head_full), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_frames_at_and_after_T_hold_the_state(params):
     caption, waypoints, mask = _inputs(CFG, T=20)
     out = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, num_steps=40)
@@ -118,6 +121,7 @@ def test_frames_at_and_after_T_hold_the_state(params):
     np.testing.assert_array_equal(held, np.broadcast_to(held[:, :1], held.shape))
 
 
+@pytest.mark.slow
 def test_stop_skips_the_frames_after_it_and_changes_nothing_before(params):
     caption, waypoints, mask = _inputs(CFG, T=20)
     full = ctrl.rollout(params, CFG, caption, waypoints, mask, 20, num_steps=40)
@@ -134,6 +138,7 @@ def test_stop_skips_the_frames_after_it_and_changes_nothing_before(params):
         assert np.any(np.asarray(getattr(full, name)[:, 24:]) != 0.0)
 
 
+@pytest.mark.slow
 def test_padding_and_row_order_do_not_change_the_result(params):
     caption, waypoints, mask = _inputs(CFG, K=6, T=30)
     P, head, delta = run(params, caption, waypoints, mask, 30)
@@ -145,6 +150,7 @@ def test_padding_and_row_order_do_not_change_the_result(params):
     np.testing.assert_allclose(np.asarray(delta2), np.asarray(delta), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_initial_state(params):
     caption = np.zeros((3, CFG.caption_dim), np.float32)
     waypoints = np.array([[[0, 1.0, 2.0], [10, 1.0, 5.0]],  # starts at the frame-0 waypoint, faces +Z
@@ -160,6 +166,7 @@ def test_initial_state(params):
     np.testing.assert_allclose(np.asarray(head[:, 0]), np.ones(3), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_gradients_are_finite_also_without_waypoints(params):
     caption, waypoints, mask = _inputs(CFG, T=16)
     mask[1] = False

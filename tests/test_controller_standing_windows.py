@@ -4,6 +4,7 @@ its training does not chase their facing; windows that travel are scored and tra
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax.geometry import angles
 from t2mjax.controller import Rollout
@@ -38,6 +39,7 @@ def test_travels_is_the_path_length_against_the_threshold():
     np.testing.assert_array_equal(angles.travels(np.stack([_walk(2.0, 0.0), sway])), [True, False])
 
 
+@pytest.mark.slow
 def test_a_standing_window_has_no_heading_error_and_a_travelling_one_keeps_it():
     walk, stand = _walk(3.0, 0.5), np.zeros((T, 2), np.float32)
     paths = np.stack([walk, stand])
@@ -49,6 +51,7 @@ def test_a_standing_window_has_no_heading_error_and_a_travelling_one_keeps_it():
     np.testing.assert_array_equal(figures["travels"], [True, False])
 
 
+@pytest.mark.slow
 def test_training_ignores_the_facing_of_a_standing_window_only():
     ccfg, tcfg = tiny_controller(), controller_config.TrainConfig(window=T)
     facing = np.zeros((1, T), np.float32)

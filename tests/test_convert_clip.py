@@ -147,12 +147,14 @@ def vit_b32(openai_model_module, ids, tmp_path_factory):
             "openai_path": openai_path, "folder": folder}
 
 
+@pytest.mark.slow
 def test_reference_models_agree(vit_b32):
     # OpenAI's model and transformers' model on the same weights: validates the test's own mapping.
     assert np.abs(vit_b32["hf"]).max() > 0.1
     np.testing.assert_allclose(vit_b32["openai"], vit_b32["hf"], atol=PARITY_ATOL, rtol=0)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["hf_path", "openai_path"])
 def test_vit_b32_parity_through_each_converter(vit_b32, ids, source):
     out = vit_b32["folder"] / f"converted_{source}"
@@ -170,6 +172,7 @@ def test_vit_b32_parity_through_each_converter(vit_b32, ids, source):
 TINY = dict(width=128, heads=2, layers=2, embed_dim=64)  # heads = width // 64, the converter's default rule
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::torch.jit.TracerWarning")
 @pytest.mark.filterwarnings("ignore:`torch.jit.:DeprecationWarning")  # the format OpenAI's file is in
 def test_torchscript_archive(openai_model_module, ids, tmp_path):

@@ -37,6 +37,7 @@ def _case(cfg, batch, K, T, seed):
     return caption, waypoints[:, order], mask[:, order]
 
 
+@pytest.mark.slow
 def test_full_size_rollout_matches_the_reference_loop_after_conversion(tmp_path):
     cfg = ctrl.ControllerConfig()
     torch.manual_seed(0)

@@ -44,6 +44,7 @@ def test_seed_layout_has_144_keys_and_converts():
     assert sum(leaf.size for leaf in leaves) == 26_060_800 - 2 * 51 * 512  # spec's count less the two tables
 
 
+@pytest.mark.slow
 def test_released_layout_has_314_keys_and_nine_layers_per_half():
     cfg = gpt.GPTConfig(num_vq=16, embed_dim=32, clip_dim=24, block_size=51, num_layers=9, n_head=4, fc_rate=4)
     state = state_of(cfg)
@@ -67,6 +68,7 @@ def test_mapping_transposes_linears_and_keeps_embeddings(tiny_state):
     assert "bias" not in params["trans_head"]["head"]
 
 
+@pytest.mark.slow
 def test_cli_round_trip(tmp_path, tiny_state):
     source = tmp_path / "net_last.pth"
     torch.save({"trans": {key: torch.from_numpy(value) for key, value in tiny_state.items()}}, source)

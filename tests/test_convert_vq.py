@@ -45,6 +45,7 @@ def _check_outputs(ref, variables, cfg, seed=0):
 
 @pytest.mark.parametrize("sizes", [TINY, {**TINY, "quantizer": "orig", "down_t": 3}, dict(input_width=310)],
                          ids=["tiny-ema_reset", "tiny-orig", "released-310"])
+@pytest.mark.slow
 def test_round_trip_through_the_cli(tmp_path, sizes, capsys):
     ref = _reference(0, **sizes)
     path = tmp_path / "my_vq.pth"
@@ -61,6 +62,7 @@ def test_round_trip_through_the_cli(tmp_path, sizes, capsys):
     _check_outputs(ref, variables, cfg)
 
 
+@pytest.mark.slow
 def test_wrappers_and_prefixes_give_the_same_tree():
     ref = _reference(1, **TINY)
     state = _numpy_state(ref)
@@ -73,6 +75,7 @@ def test_wrappers_and_prefixes_give_the_same_tree():
     _check_outputs(ref, reference_tree, cfg)
 
 
+@pytest.mark.slow
 def test_bare_and_module_prefixed_files(tmp_path):
     ref = _reference(2, **TINY)
     want, want_cfg = convert_vq.convert_state_dict(_numpy_state(ref))
@@ -114,6 +117,7 @@ def test_wrong_shapes_and_foreign_checkpoints_fail_clearly():
         convert_vq.convert_state_dict(state, width=12)
 
 
+@pytest.mark.slow
 def test_md5_rules_and_overwrite(tmp_path, capsys):
     ref = _reference(5, **TINY)
     published_name = tmp_path / "vqvae.pth"
@@ -140,6 +144,7 @@ def test_md5_rules_and_overwrite(tmp_path, capsys):
     jax.tree_util.tree_map(np.testing.assert_array_equal, variables, convert_vq.convert_state_dict(_numpy_state(ref))[0])
 
 
+@pytest.mark.slow
 def test_restore_rejects_a_tree_from_another_config(tmp_path):
     ref = _reference(6, **TINY)
     torch.save({"net": ref.state_dict()}, tmp_path / "a.pth")

@@ -59,6 +59,7 @@ def _assert_same_clips(dataset, examples_dir, prefix):
         assert got == _expected_segments(_meta(examples_dir, name), len(original)), name
 
 
+@pytest.mark.slow
 def test_shared_clips_come_back(copied, examples_dir):
     root, out, report = copied
     dataset = store.MotionDataset(out)
@@ -74,6 +75,7 @@ def test_shared_clips_come_back(copied, examples_dir):
     assert {c["split"] for c in dataset.clips} <= set(store.SPLITS)
 
 
+@pytest.mark.slow
 def test_built_features_are_encode_features(copied, examples_dir):
     dataset = store.MotionDataset(copied[1])
     encode = jax.jit(motion.encode_features)
@@ -84,6 +86,7 @@ def test_built_features_are_encode_features(copied, examples_dir):
         np.testing.assert_allclose(dataset.features(position), expected, atol=1e-4, rtol=0, err_msg=name)
 
 
+@pytest.mark.slow
 def test_second_build_re_encodes_only_the_changed_source(copied):
     root, out, _ = copied
     before = {p.name: p.stat().st_mtime_ns for p in (out / store.ARRAYS_DIR).glob("*.npy")}
@@ -102,6 +105,7 @@ def test_second_build_re_encodes_only_the_changed_source(copied):
     assert _by_id(dataset)["clips/06_root_waypoints"][1]["captions"][0]["text"] == meta["text"]
 
 
+@pytest.mark.slow
 def test_bvh_files_of_the_shared_clips_come_back(examples_dir, tmp_path):
     folder = tmp_path / "bvh"
     folder.mkdir()
@@ -193,6 +197,7 @@ def test_mirrored_copies_and_bones_stats(copied, tmp_path):
     assert train.std(0)[inactive].max() <= train.std(0)[active_velocities].min() + 1e-6  # the quietest ones
 
 
+@pytest.mark.slow
 def test_cli_build_and_info(copied, tmp_path, capsys):
     root, _, _ = copied
     out = tmp_path / "cli"

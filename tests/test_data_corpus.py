@@ -64,6 +64,7 @@ def built(layouts, tmp_path_factory):
             for name, src in layouts.items()}
 
 
+@pytest.mark.slow
 def test_every_layout_builds_the_same_dataset(built, layouts):
     expected_ids = sorted(f"bandai-namco-2/dataset-2_{c}_{s}_{t:03d}" for c, s, t in CLIPS)
     reference = None

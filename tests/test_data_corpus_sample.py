@@ -49,6 +49,7 @@ def built(tmp_path_factory):
             for name, src in (("archive", archive), ("repository", repository))}
 
 
+@pytest.mark.slow
 def test_both_layouts_build_the_same_labelled_clips(built):
     first = None
     for name, (report, dataset) in built.items():
@@ -72,6 +73,7 @@ def test_both_layouts_build_the_same_labelled_clips(built):
             np.testing.assert_array_equal(features, first[clip_id][2])
 
 
+@pytest.mark.slow
 def test_actor_groups_of_the_sample_clips(built):
     _, dataset = built["archive"]
     actors = {clip["labels"]["style"]: clip["labels"]["actor"] for clip in dataset.clips}

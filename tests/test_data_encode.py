@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from t2mjax.geometry import motion
 from t2mjax.data import encode
@@ -9,6 +10,7 @@ from t2mjax.data import encode
 LENGTHS = (2, 3, 4, 5, 33, 47)
 
 
+@pytest.mark.slow
 def test_encode_clips_equals_encode_features(examples_dir):
     data = np.load(examples_dir / "07_mixed_constraints" / "motion.npz")
     clips = [(data["posed_joints"][7:7 + n], data["global_rot_mats"][7:7 + n]) for n in LENGTHS]

@@ -75,6 +75,7 @@ def test_every_epoch_sees_every_clip_once_in_a_new_order(dataset):
     assert clips[:count] != clips[count:]
 
 
+@pytest.mark.slow
 def test_resume_from_json_state_equals_uninterrupted(dataset):
     pipeline = loader.vq_loader(dataset, window=48, batch_size=4, seed=11)
     uninterrupted = iter(pipeline)
@@ -100,6 +101,7 @@ def test_worker_processes_give_the_same_batches_and_resume(dataset):
     resumed.close()
 
 
+@pytest.mark.slow
 def test_orbax_checkpoint_holds_the_loader_state(dataset, tmp_path):
     pipeline = loader.vq_loader(dataset, window=32, batch_size=3, seed=2)
     iterator = iter(pipeline)

@@ -31,6 +31,7 @@ def _swap_by_name(joint):
     return joint
 
 
+@pytest.mark.slow
 def test_joint_swap_and_raw_mirror_follow_the_definition(clips):
     swap = np.array([_swap_by_name(j) for j in range(skeleton.NUM_JOINTS)])
     np.testing.assert_array_equal(mirror.JOINT_SWAP, swap)
@@ -43,6 +44,7 @@ def test_joint_swap_and_raw_mirror_follow_the_definition(clips):
     np.testing.assert_allclose(determinant, 1.0, atol=1e-5)  # still proper rotations
 
 
+@pytest.mark.slow
 def test_mirror_twice_is_identity_bit_for_bit(clips):
     for name, (joints, rotations, features) in clips.items():
         np.testing.assert_array_equal(mirror.mirror_features(mirror.mirror_features(features)), features, name)

@@ -124,6 +124,7 @@ def test_the_card_lists_exactly_the_bundle_files_and_their_sizes():
     assert default_model.summary(default_model.DEFAULT_DIR).startswith("t2mjax-small:")
 
 
+@pytest.mark.slow
 def test_the_default_model_is_a_text_table_bundle_that_loads_verified():
     loaded = bundle.load_bundle(default_model.DEFAULT_DIR, verify=True)
     assert set(loaded.components) == {"text", "vq", "gpt", "controller"}
@@ -141,6 +142,7 @@ def default_engine():
     return engine, label
 
 
+@pytest.mark.slow
 def test_the_demo_banner_is_the_cards_summary(default_engine):
     engine, label = default_engine
     assert not engine.synthetic and engine.summary == default_model.summary(default_model.DEFAULT_DIR)

@@ -122,6 +122,7 @@ def _spheres(app):
     return [(tuple(s.position), tuple(s.color)) for s in app.view.waypoint_spheres]
 
 
+@pytest.mark.slow
 def test_page_is_served_on_loopback_and_says_synthetic(app):
     port = app.server.get_port()
     with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
@@ -197,6 +198,7 @@ def _generated_clip(app):
     return app.generate()
 
 
+@pytest.mark.slow
 def test_generate_scrub_continue_export(app):
     _forty_frame_curve(app)
     assert len(app.waypoints) == 5
@@ -256,6 +258,7 @@ def test_generate_scrub_continue_export(app):
         assert sum(1 for _ in reader) == 40
 
 
+@pytest.mark.slow
 def test_no_constraints_uses_the_model_path(app):
     _forty_frame_curve(app)
     app.no_constraints.value = True
@@ -287,6 +290,7 @@ def test_no_constraints_uses_the_model_path(app):
     np.testing.assert_allclose(steered.waypoints, rows, atol=0, rtol=0)
 
 
+@pytest.mark.slow
 def test_align_to_puts_frame_zero_at_the_given_root_and_heading(app):
     from t2mjax.geometry import motion
 
@@ -346,6 +350,7 @@ class _ShortHorizon(session.DemoEngine):
     segment_frames = 24
 
 
+@pytest.mark.slow
 def test_clips_longer_than_the_engine_horizon_are_chained(app):
     short = _ShortHorizon(app.engine.engine, synthetic=True)
     rows = presets.trajectory_waypoints("straight", 5, 2.0, 0.0, 40)  # frames 0, 10, 20, 29, 39

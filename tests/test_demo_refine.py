@@ -13,6 +13,7 @@ def demo(tiny_bundle):
     return session.DemoEngine(Engine.load(tiny_bundle["bundle"]), synthetic=True)
 
 
+@pytest.mark.slow
 def test_refine_replaces_the_last_segment_and_reports(demo):
     rows = np.array([[0, 0.0, 0.0], [40, 0.5, 1.5], [63, 0.0, 3.0]])
     clip = demo.generate("A person walks.", rows, 64, seed=0)
@@ -25,6 +26,7 @@ def test_refine_replaces_the_last_segment_and_reports(demo):
     np.testing.assert_allclose(refined.path, refined.engine_clip.path, atol=0)
 
 
+@pytest.mark.slow
 def test_a_free_clip_has_nothing_to_refine(demo):
     free = demo.generate("A person walks.", np.zeros((0, 3)), 32, seed=0, free=True)
     with pytest.raises(ValueError, match="free segment"):

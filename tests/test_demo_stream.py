@@ -34,6 +34,7 @@ def _generate(app, stream, frames):
     return app.generate()
 
 
+@pytest.mark.slow
 def test_stream_items_come_path_first_then_growing_frames_then_the_clip(app):
     assert app.stream_toggle.value is True  # server.start(stream=True) ticks the box
     rows = np.array([[0, 0.0, 0.0], [60, 0.5, 2.0], [119, 0.0, 4.0]])
@@ -51,6 +52,7 @@ def test_stream_items_come_path_first_then_growing_frames_then_the_clip(app):
     np.testing.assert_allclose(clip.features, plain.features, atol=30 * 1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_streamed_generate_shows_the_plain_generate_clip(app):
     frames = 120  # the first test's frame bucket: nothing new to compile
     app.frames_slider.value = frames

@@ -53,6 +53,7 @@ def test_buckets():
     assert [buckets.batch_bucket(b, 4) for b in (1, 3, 4, 5)] == [4, 4, 4, 8]
 
 
+@pytest.mark.slow
 def test_batch_shapes_and_root_on_path(batch_result):
     for result, length in zip(batch_result, LENGTHS):
         assert result.features.shape == (length, motion.NUM_FEATURES)
@@ -120,6 +121,7 @@ def test_four_devices_give_the_same_result_as_one(tiny_bundle, batch_result, tmp
         np.testing.assert_allclose(four[f"features{index}"], one.features, atol=1e-4, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_a_standing_body_gets_every_follow_up_round(tiny_bundle):
     # Std 0 on root x / z: the decoded body never leaves its spot, so its travel is only the A-warp's time term.
     engine = Engine.load(tiny_bundle["bundle"])
@@ -140,6 +142,7 @@ def test_a_standing_body_gets_every_follow_up_round(tiny_bundle):
     np.testing.assert_array_equal(result.features[result.valid_len:], np.broadcast_to(held, (200 - result.valid_len, 369)))
 
 
+@pytest.mark.slow
 def test_feats369_takes_a_feature_and_free369_has_its_own_root(engine):
     waypoints = constraints.parse_waypoints("0,0,0;100,1.5,4;199,0,8")
     key = jax.random.PRNGKey(0)

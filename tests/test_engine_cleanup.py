@@ -3,12 +3,14 @@ noted; cleanup=False and --no-cleanup leave the recompose as it is."""
 
 import jax
 import numpy as np
+import pytest
 
 from t2mjax.geometry import constraints, motion
 from t2mjax.runtime.engine import Engine
 from tests.cli_helpers import run_main
 
 
+@pytest.mark.slow
 def test_cleanup_keeps_the_path_and_reports(tiny_bundle):
     engine = Engine.load(tiny_bundle["bundle"])
     lists = [constraints.parse_waypoints("0,0,0;63,1,1"), constraints.parse_waypoints("0,0,0;40,2,0")]
@@ -23,6 +25,7 @@ def test_cleanup_keeps_the_path_and_reports(tiny_bundle):
         assert not any(note.startswith("foot cleanup: ") for note in before.notes)
 
 
+@pytest.mark.slow
 def test_the_command_line_default_and_flag(tiny_bundle, tmp_path, capsys):
     base = ["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64"]
     code, out, _ = run_main(base + ["--out", str(tmp_path / "c.npz")], capsys)

@@ -39,6 +39,7 @@ def test_modes_follow_their_definitions():
         modes.check_modes(["single_keyframe", "spiral"])
 
 
+@pytest.mark.slow
 def test_canonical_root_matches_motion_canonicalize(dataset):
     features = np.asarray(dataset.features(dataset.position("06_root_waypoints")))
     canonical, _, _ = jax.jit(motion.canonicalize)(features)
@@ -46,6 +47,7 @@ def test_canonical_root_matches_motion_canonicalize(dataset):
                                atol=2e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_targets_are_the_clip_window_smoothed_root_and_every_case_is_seeded(dataset):
     cases = cases_io.build_cases(dataset, seeds=2, max_frames=150)
     assert len(cases) == len(CLIPS) * len(modes.MODES) * 2

@@ -61,6 +61,7 @@ def test_class_caption_features_are_the_controller_trainers():
         caption_features.feature_kind({"caption_features": {"kind": "bert"}})
 
 
+@pytest.mark.slow
 def test_the_whole_report(setup, capsys, tmp_path):
     out = tmp_path / "report"
     argv = ["--dataset", setup["dataset"], "--controller", setup["controller"], "--cleanup", "--out", str(out),
@@ -97,6 +98,7 @@ def _cases(setup, capsys, tmp_path):
     return out / "cases"
 
 
+@pytest.mark.slow
 def test_a_malformed_constraints_file_is_a_clear_error(setup, capsys, tmp_path):
     cases = _cases(setup, capsys, tmp_path)
     first = json.loads((cases / "cases.json").read_text())["cases"][0]["id"]

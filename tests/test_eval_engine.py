@@ -24,6 +24,7 @@ def setup(examples_dir, tmp_path_factory):
     return {"root": root, "dataset": dataset, "bundle": str(tiny_bundle_dir(root / "bundle", dataset.stats()))}
 
 
+@pytest.mark.slow
 def test_engine_rows_are_scored_and_repeat_exactly(setup, capsys, tmp_path):
     argv = ["eval", "--dataset", str(setup["dataset"].directory), "--bundle", setup["bundle"], "--systems",
             "gt,engine", "--no-plots", *BASE]
@@ -40,6 +41,7 @@ def test_engine_rows_are_scored_and_repeat_exactly(setup, capsys, tmp_path):
     assert (tmp_path / "b" / "records.jsonl").read_bytes() == (tmp_path / "a" / "records.jsonl").read_bytes()
 
 
+@pytest.mark.slow
 def test_a_controller_on_clip_features_reads_them_from_the_bundle(setup):
     engine = Engine.load(setup["bundle"])
     width = engine.captions.width

@@ -5,6 +5,7 @@ definitions (kimodo/metrics/foot_skate.py: velocities over the length - 1 steps 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax.geometry import metrics, motion, skeleton
 from t2mjax.evaluation import scoring
@@ -106,6 +107,7 @@ def test_heading_error_and_jitter_count_only_the_valid_frames():
     np.testing.assert_allclose(J.jitter(heading), [np.mean(np.abs(np.diff(degrees)))], atol=1e-3)
 
 
+@pytest.mark.slow
 def test_score_gives_every_reported_metric_per_case():
     frames = 12
     joints = np.zeros((2, frames, skeleton.NUM_JOINTS, 3), np.float32)

@@ -19,6 +19,7 @@ def setup(examples_dir, tmp_path_factory):
     return dataset, engine, cases
 
 
+@pytest.mark.slow
 def test_refined_variants_are_scored_beside_the_engine(setup):
     dataset, engine, cases = setup
     result = runner.evaluate(cases, dataset, ["engine"], engine=engine, cleanup=True, refine_steps=5, progress=False)
@@ -34,6 +35,7 @@ def test_refined_variants_are_scored_beside_the_engine(setup):
     assert set(result.seconds) == set(result.variants)
 
 
+@pytest.mark.slow
 def test_refine_steps_need_the_engine(setup):
     dataset, engine, cases = setup
     with pytest.raises(ValueError, match="refine_steps: 5 refines the engine's clips; add engine"):

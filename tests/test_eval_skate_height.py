@@ -32,6 +32,7 @@ def gt_run(examples_dir, tmp_path_factory):
     return dataset, cases, runner.evaluate(cases, dataset, ["gt"], progress=False)
 
 
+@pytest.mark.slow
 def test_gt_skate_from_height_is_kimodos_on_the_source_joints(examples_dir, gt_run):
     _, cases, result = gt_run
     checked = 0
@@ -43,6 +44,7 @@ def test_gt_skate_from_height_is_kimodos_on_the_source_joints(examples_dir, gt_r
     assert checked >= len(cases) // 2
 
 
+@pytest.mark.slow
 def test_skate_from_height_is_in_the_main_table(gt_run):
     _, cases, result = gt_run
     summary = report.summarise(result.records, result.variants, ["single_keyframe"])
@@ -53,6 +55,7 @@ def test_skate_from_height_is_in_the_main_table(gt_run):
     assert all(row.split("|")[-2].strip() == "–" for row in published)  # the published table does not give it
 
 
+@pytest.mark.slow
 def test_skate_from_height_ignores_the_contact_channel(gt_run):
     """Zeroed contacts make the channel's skate 0 (nothing in contact); the joints' skate does not move."""
     dataset, cases, _ = gt_run

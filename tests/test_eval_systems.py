@@ -38,6 +38,7 @@ def canonical_pelvis_xz(features, start, frames):
     return turned - root
 
 
+@pytest.mark.slow
 def test_gt_row_on_the_shared_clips(dataset, gt_and_ceiling):
     cases, result = gt_and_ceiling
     gt = [record for record in result.records if record["system"] == "gt"]
@@ -57,6 +58,7 @@ def test_gt_row_on_the_shared_clips(dataset, gt_and_ceiling):
     assert 2.0 < overall < 6.0 and np.mean([record["acc_10cm"] for record in gt]) > 0.98
 
 
+@pytest.mark.slow
 def test_recompose_gt_keeps_the_foot_skate_of_gt(gt_and_ceiling):
     _, result = gt_and_ceiling
     gt = [record for record in result.records if record["system"] == "gt"]
@@ -69,6 +71,7 @@ def test_recompose_gt_keeps_the_foot_skate_of_gt(gt_and_ceiling):
     assert abs(overall[0] - overall[1]) <= 0.1 * overall[1]
 
 
+@pytest.mark.slow
 def test_clip_06_against_its_own_constraints_file_scores_4cm_at_each_waypoint(dataset, examples_dir):
     case = cases_io.case_from_constraints_file(dataset, "06_root_waypoints",
                                                examples_dir / "06_root_waypoints" / "constraints.json")
@@ -93,6 +96,7 @@ def _retimed(body_1T, power):
     return P, angles.travel_heading(P), jnp.asarray(np.arctan2(mixed[:, 1], mixed[:, 0]), jnp.float32)[None]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["05_root_path", "01_single_text_prompt"])
 def test_the_a_warp_removes_the_skate_that_the_naive_placement_shows(dataset, name):
     body = jnp.asarray(np.asarray(dataset.features(dataset.position(name)))[:150])[None]

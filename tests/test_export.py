@@ -76,6 +76,7 @@ def test_vq_keys_are_the_spec_table(input_width):
     assert all(value.dtype == np.float32 for value in state.values())
 
 
+@pytest.mark.slow
 def test_gpt_keys_are_the_spec_listing():
     state = export_gpt.state_dict(_zeros(gpt.abstract(gpt.SEED_CONFIG)), gpt.SEED_CONFIG)
     expected = _spec_seed_gpt_keys()

@@ -49,6 +49,7 @@ def _expect_clear_error(directory, what):
     assert one_paragraph(str(error.value)), (what, str(error.value))
 
 
+@pytest.mark.slow
 def test_every_damaged_or_deleted_file_is_a_clear_error(saved):
     files = _files(saved)
     assert len(files) > 20
@@ -78,6 +79,7 @@ def _edited(value):
     return value + "x" if isinstance(value, str) else None
 
 
+@pytest.mark.slow
 def test_every_config_field_edit_is_found(saved):
     present = [name for name in bundle.COMPONENTS if (saved / name).is_dir()]  # "text" is optional
     assert {"clip", "vq", "gpt", "controller"} <= set(present)
@@ -140,6 +142,7 @@ def _gpt_state(assets):
     return torch.load(pathlib.Path(assets["assets"]) / synthetic_assets.GPT_FILE, weights_only=True)["trans"]
 
 
+@pytest.mark.slow
 def test_a_training_script_checkpoint_with_its_arguments_converts(assets, tmp_path):
     path = tmp_path / "net_last.pth"
     torch.save({"trans": _gpt_state(assets), "args": argparse.Namespace(lr=1e-4, dataname="t2m"),
@@ -152,6 +155,7 @@ def test_a_training_script_checkpoint_with_its_arguments_converts(assets, tmp_pa
     assert components.load(tmp_path / "gpt").config == components.load(tmp_path / "plain").config
 
 
+@pytest.mark.slow
 def test_an_unknown_pickled_global_is_named_and_can_be_trusted(assets, tmp_path, capsys):
     path = tmp_path / "odd.pth"
     torch.save({"trans": _gpt_state(assets), "extra": NotHarmless(3)}, path)
@@ -192,6 +196,7 @@ def _convert(assets, tmp_path, capsys):
     (synthetic_assets.GPT_FILE, lambda obj: {"trans": {k.replace("ln_f", "norm"): v for k, v in obj["trans"].items()}},
      "unexpected keys"),
 ])
+@pytest.mark.slow
 def test_the_published_layouts_damaged(assets, tmp_path, capsys, file_name, change, message):
     copy = tmp_path / "assets"
     shutil.copytree(assets["assets"], copy)

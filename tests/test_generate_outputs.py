@@ -28,6 +28,7 @@ def no_engine(monkeypatch):
     monkeypatch.setattr(Engine, "load", refuse)
 
 
+@pytest.mark.slow
 def test_an_existing_out_is_refused_without_force(tiny_bundle, tmp_path, capsys):
     out = tmp_path / "clip.npz"
     assert run(generate_args(tiny_bundle["bundle"], out), capsys)[0] == 0
@@ -58,6 +59,7 @@ def test_two_outputs_on_one_file_is_an_error(tmp_path):
         outputs.check_output_paths({"--out": tmp_path / "a.npz", "--mp4": tmp_path / "a.npz"})
 
 
+@pytest.mark.slow
 def test_a_failed_render_leaves_no_file_behind(tiny_bundle, tmp_path, monkeypatch, capsys):
     from t2mjax.files import render
 
@@ -70,6 +72,7 @@ def test_a_failed_render_leaves_no_file_behind(tiny_bundle, tmp_path, monkeypatc
     assert not (tmp_path / "c.mp4").exists() and not list(tmp_path.glob(".*partial*"))
 
 
+@pytest.mark.slow
 def test_waypoints_beyond_the_trained_speed_are_warned_and_recorded(tiny_bundle, tmp_path, capsys):
     out = tmp_path / "far.npz"
     code, stdout, _ = run(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64",
@@ -127,6 +130,7 @@ def test_the_demo_warns_when_it_serves_beyond_this_machine(monkeypatch, capsys):
     assert [kwargs["host"] for kwargs in served] == ["0.0.0.0", "127.0.0.1"]
 
 
+@pytest.mark.slow
 def test_a_row_does_not_depend_on_its_batch_mates(tiny_bundle):
     engine = Engine.load(tiny_bundle["bundle"])
     mine = ("a person walks in a circle", constraints.parse_waypoints("0,0,0;40,1,2;99,0,3"), 100)

@@ -62,6 +62,7 @@ def reference_logits_empty(model, cond):
         return model([], torch.from_numpy(cond)).numpy()
 
 
+@pytest.mark.slow
 def test_logits_match_reference_seed_config():
     cfg = gpt.SEED_CONFIG
     model, params = build(cfg, seed=2)
@@ -70,6 +71,7 @@ def test_logits_match_reference_seed_config():
     np.testing.assert_allclose(got, reference_logits(model, cond, ids), atol=1e-4, rtol=0)
 
 
+@pytest.mark.slow
 def test_cached_steps_equal_full_forward(tiny):
     _, params = tiny
     cond, ids = random_inputs(CFG, 2, CFG.max_context, seed=4)

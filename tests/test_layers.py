@@ -50,6 +50,7 @@ def toy_problems(root):
     return architecture.problems(root, "toy", TOY_LAYERS + (("top", ("toy",), "the face"),))
 
 
+@pytest.mark.slow
 def test_the_t2mjax_tree_keeps_its_architecture():
     assert architecture.problems() == []
 

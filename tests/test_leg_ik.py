@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax.geometry import leg_ik
 
@@ -88,6 +89,7 @@ def test_unreachable_target_stretches_towards_it_and_reports_the_shortfall():
     np.testing.assert_allclose(shortfall, 1.5 - reach, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_straight_leg_bends_forward_and_has_finite_gradients():
     hip = np.zeros((1, 3)) + [0.0, 0.9, 0.0]
     knee, ankle = hip - [0.0, 0.42, 0.0], hip - [0.0, 0.82, 0.0]

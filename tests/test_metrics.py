@@ -213,6 +213,7 @@ def features_from_clip(joints, rotations, contacts):
                            jnp.asarray(rotations), motion.joint_velocities(joints), jnp.asarray(contacts, jnp.float32))
 
 
+@pytest.mark.slow
 def test_clip_metrics_batched_and_jitted_match_single_calls():
     clips = [load_clip("06_root_waypoints"), load_clip("08_stylized_text")]
     T = 121

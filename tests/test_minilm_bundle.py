@@ -48,11 +48,13 @@ def copy_of(loaded, tmp_path):
     return shutil.copytree(loaded.path, tmp_path / "copy")
 
 
+@pytest.mark.slow
 def test_the_manifest_names_the_text_encoder(minilm_bundle, clip_bundle):
     assert minilm_bundle.manifest[bundle.TEXT_ENCODER] == "minilm"
     assert clip_bundle.manifest[bundle.TEXT_ENCODER] == "clip"
 
 
+@pytest.mark.slow
 def test_the_engine_reads_captions_with_the_bundles_minilm(minilm_bundle):
     engine = Engine.load(minilm_bundle.path)
     assert engine.text_kind == "minilm" and isinstance(engine.captions, SentenceEncoder)
@@ -68,6 +70,7 @@ def test_the_engine_reads_captions_with_the_bundles_minilm(minilm_bundle):
     assert clip.features.shape == (64, 369) and np.isfinite(clip.features).all()
 
 
+@pytest.mark.slow
 def test_a_clip_bundle_without_the_field_behaves_as_before(clip_bundle, tmp_path):
     directory = copy_of(clip_bundle, tmp_path)
     manifest = json.loads((directory / bundle.MANIFEST).read_text())
@@ -80,6 +83,7 @@ def test_a_clip_bundle_without_the_field_behaves_as_before(clip_bundle, tmp_path
     np.testing.assert_array_equal(old.encode(caption), reference)
 
 
+@pytest.mark.slow
 def test_the_field_must_name_the_bundles_text_component(clip_bundle, tmp_path):
     directory = copy_of(clip_bundle, tmp_path)
     manifest = json.loads((directory / bundle.MANIFEST).read_text())
@@ -105,6 +109,7 @@ def test_a_minilm_trained_gpt_needs_the_minilm_component(tmp_path):
         bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), LAYOUT, {})
 
 
+@pytest.mark.slow
 def test_one_text_encoder_and_matching_widths(tmp_path):
     parts = minilm_parts()
     parts["clip"] = synthetic_parts("tiny")["clip"]
@@ -125,6 +130,7 @@ def test_minilm_features_need_a_minilm_encoder(clip_bundle):
                                                      32, clip_encoder)
 
 
+@pytest.mark.slow
 def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
     from t2mjax.persistence import default_model
     from t2mjax.text import text_table
@@ -137,6 +143,7 @@ def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
     np.testing.assert_array_equal(engine.encode(["a person walks forward"])[0], engine.captions.table[index])
 
 
+@pytest.mark.slow
 def test_t2mjax_bundle_assembles_a_minilm_bundle(tmp_path, capsys):
     from t2mjax.persistence import assemble, components
     from t2mjax import cli

@@ -40,6 +40,7 @@ def _copy_except(model_dir, tmp_path, name):
     return target
 
 
+@pytest.mark.slow
 def test_the_package_and_a_named_folder_give_the_same_component(model_dir, tmp_path):
     saved = convert_minilm.convert(str(tmp_path / "minilm"), model_dir)
     loaded = components.load(saved.path, kind="minilm")
@@ -120,6 +121,7 @@ def test_no_model_directory(tmp_path):
         convert_minilm.locate(str(tmp_path / "absent"))
 
 
+@pytest.mark.slow
 def test_component_without_its_tokenizer(tmp_path):
     variables, cfg, meta = convert_minilm.load_encoder()
     with pytest.raises(ValueError, match=r"minilm: meta\['tokenizer'\] must hold the tokenizer.json object"):

@@ -56,6 +56,7 @@ def test_fifty_captions_of_every_kind():
     assert len(CAPTIONS) == 50 and len(set(CAPTIONS)) == 50
 
 
+@pytest.mark.slow
 def test_token_ids_equal_transformers(encoder, torch_reference):
     _, tokenizer = torch_reference
     expected = reference.token_ids(tokenizer, CAPTIONS)
@@ -67,6 +68,7 @@ def test_token_ids_equal_transformers(encoder, torch_reference):
     assert sum(length == 256 for length in lengths) == 3
 
 
+@pytest.mark.slow
 def test_features_match_bert_mean_pooling(encoder, torch_reference):
     model, tokenizer = torch_reference
     expected = np.concatenate([reference.sentence_features(model, tokenizer, CAPTIONS[start:start + 10])
@@ -79,6 +81,7 @@ def test_features_match_bert_mean_pooling(encoder, torch_reference):
     np.testing.assert_allclose(np.linalg.norm(cached, axis=-1), 1.0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_features_do_not_depend_on_batch_mates(encoder):
     alone = SentenceEncoder(encoder.variables, encoder.cfg, encoder.tokenizer).encode([CAPTIONS[3]])
     together = SentenceEncoder(encoder.variables, encoder.cfg, encoder.tokenizer).encode(CAPTIONS[:10])

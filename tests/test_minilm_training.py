@@ -16,6 +16,7 @@ def encoder():
     return SentenceEncoder.from_component(*convert_minilm.load_encoder())
 
 
+@pytest.mark.slow
 def test_features_from_the_installed_package_are_the_encoders(encoder, tmp_path, monkeypatch):
     table = controller_captions.build("minilm", TEXTS, 384, None, str(tmp_path))
     assert table.width == 384
@@ -28,6 +29,7 @@ def test_features_from_the_installed_package_are_the_encoders(encoder, tmp_path,
     np.testing.assert_array_equal(again.batch(TEXTS), table.batch(TEXTS))
 
 
+@pytest.mark.slow
 def test_features_from_a_minilm_component(encoder, tmp_path):
     component = convert_minilm.convert(str(tmp_path / "minilm"))
     table = controller_captions.build("minilm", TEXTS, 384, component.path)

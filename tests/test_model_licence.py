@@ -51,6 +51,7 @@ def test_model_and_bundle_together_are_refused(tiny_bundle, tmp_path, capsys):
     assert code == 2 and "invalid choice: 'kimodo-9'" in err
 
 
+@pytest.mark.slow
 def test_a_written_clip_names_its_model_and_licence(tiny_bundle, tmp_path, capsys):
     out = tmp_path / "c.npz"
     assert run(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "a person walks", "--frames", "64",

@@ -38,10 +38,12 @@ def all_frames(clips):
     return joints, rotations, features
 
 
+@pytest.mark.slow
 def test_all_eight_clips_present(clips):
     assert len(clips) == 8
 
 
+@pytest.mark.slow
 def test_decode_reproduces_posed_joints(clips):
     for name, (joints, _, _, features) in clips.items():
         assert features.shape == (joints.shape[0], motion.NUM_FEATURES) and features.dtype == np.float32
@@ -216,6 +218,7 @@ def test_detect_root_mode(clips):
         motion.detect_root_mode(mixed)
 
 
+@pytest.mark.slow
 def test_encode_errors_batching_and_jit_equals_eager(clips, monkeypatch):
     joints, rotations, _, _ = clips[CLIP_NAMES[7]]
     with pytest.raises(ValueError, match="posed_joints"):

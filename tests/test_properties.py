@@ -5,6 +5,7 @@ import json
 
 from hypothesis import given, settings
 from hypothesis import strategies as st
+import pytest
 
 from t2mjax import cli
 from t2mjax.geometry import constraints
@@ -27,12 +28,14 @@ def _same_or_error(parse, value, field):
     return first
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.text(max_size=40))
 def test_waypoint_text_parses_or_names_the_rule(text):
     _same_or_error(constraints.parse_waypoints, text, "waypoints")
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.lists(st.tuples(NUMBER_TEXT, NUMBER_TEXT, NUMBER_TEXT), max_size=5))
 def test_waypoint_triples_round_trip(rows):
@@ -43,6 +46,7 @@ def test_waypoint_triples_round_trip(rows):
         assert again == parsed
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(JSON)
 def test_constraint_json_parses_or_names_the_rule(data):
@@ -54,6 +58,7 @@ def test_constraint_json_parses_or_names_the_rule(data):
 @SETTINGS
 @given(st.lists(st.tuples(st.integers(0, 10**4), st.floats(-constraints.MAX_TARGET_M, constraints.MAX_TARGET_M),
                           st.floats(-constraints.MAX_TARGET_M, constraints.MAX_TARGET_M)), max_size=6))
+@pytest.mark.slow
 def test_constraint_json_round_trips_every_valid_list(rows):
     try:
         built = constraints.from_waypoints(rows)
@@ -68,6 +73,7 @@ ROOT2D = st.fixed_dictionaries({"type": st.just("root2d"), "frame_indices": st.l
                                                            max_size=4)})
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.lists(ROOT2D | JSON, max_size=3), st.none() | st.integers(-2, 400))
 def test_kimodo_root2d_parses_or_names_the_rule(entries, T):
@@ -82,12 +88,14 @@ JOB = st.dictionaries(st.sampled_from(sorted(cli.JOB_KEYS) + ["speed", ""]),
                       JSON | st.text(max_size=30) | st.integers(-5, 700), max_size=6)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(JOB | JSON)
 def test_batch_job_parses_or_names_the_rule(job):
     _same_or_error(lambda value: cli.parse_job(value, 0), job, "")
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.lists(JOB, max_size=6))
 def test_job_files_report_every_bad_line(tmp_path_factory, jobs):

@@ -54,6 +54,7 @@ def refined(placement):
 _place = jax.jit(refine.place, static_argnums=2)
 
 
+@pytest.mark.slow
 def test_zero_offsets_give_the_recompose_exactly(placement):
     zero = _place(placement, refine.zero_offsets(placement, refine.PARAMETERS), refine.RefineOptions(free=refine.PARAMETERS))
     for row in range(2):
@@ -67,6 +68,7 @@ def test_zero_offsets_give_the_recompose_exactly(placement):
     np.testing.assert_array_equal(zero.P, placement.P)
 
 
+@pytest.mark.slow
 def test_refinement_lowers_each_clips_loss_and_skate(placement, refined):
     weights = np.array([objective.weight for objective in objectives.DEFAULT])
     before, after = np.asarray(refined.before), np.asarray(refined.after)
@@ -84,6 +86,7 @@ def test_refinement_lowers_each_clips_loss_and_skate(placement, refined):
     assert np.isfinite(np.asarray(refined.refined.features)).all()
 
 
+@pytest.mark.slow
 def test_a_clip_does_not_depend_on_its_batch_mates(placement, refined):
     # The rows swapped (one compilation): Adam's updates are per element, so each row's path is its own.
     swapped = refine.refine(jax.tree_util.tree_map(lambda x: x[::-1], placement), objectives.DEFAULT, steps=60)
@@ -111,6 +114,7 @@ def _one_step_loss(placement, functions, weights, options, offsets):
     return jnp.sum(losses(stepped))
 
 
+@pytest.mark.slow
 def test_check_grads_through_one_refinement_step_float64(bodies):
     with jax.enable_x64(True):
         body = jnp.asarray(bodies[:1, :30], jnp.float64)

@@ -43,6 +43,7 @@ def _report(clip):
     return found
 
 
+@pytest.mark.slow
 def test_zero_steps_give_the_generated_clip_back(engine, clips):
     again = engine.refine(clips, steps=0, cleanup=False)
     for before, after in zip(clips, again):
@@ -53,6 +54,7 @@ def test_zero_steps_give_the_generated_clip_back(engine, clips):
         assert any(note.startswith("refine: 0 steps") for note in after.notes)
 
 
+@pytest.mark.slow
 def test_the_report_holds_every_objective_before_and_after(engine, clips):
     refined = engine.refine(clips, steps=30)
     for before, after in zip(clips, refined):
@@ -69,6 +71,7 @@ def test_the_report_holds_every_objective_before_and_after(engine, clips):
         np.testing.assert_array_equal(after.tokens, before.tokens)
 
 
+@pytest.mark.slow
 def test_the_npz_round_trip_keeps_what_refine_needs(engine, clips, tmp_path):
     path = outputs.save_clip(tmp_path / "c.npz", clips[0], seed=3, fps=engine.fps)
     loaded, fps = outputs.load_clip(path)
@@ -109,6 +112,7 @@ def test_other_clips_steps_and_weights_in_the_same_buckets_compile_nothing(engin
     assert compiles.count == 0 and engine.compile_count == signatures
 
 
+@pytest.mark.slow
 def test_the_command_line(tiny_bundle, tmp_path, capsys):
     clip = tmp_path / "c.npz"
     code, _, err = run_main(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64",
@@ -129,6 +133,7 @@ def test_the_command_line(tiny_bundle, tmp_path, capsys):
     assert code == 2 and "NAME=WEIGHT" in err
 
 
+@pytest.mark.slow
 def test_the_custom_objective_example(tiny_bundle, capsys):
     spec = importlib.util.spec_from_file_location("refine_custom_objective",
                                                   REPO / "examples" / "refine_custom_objective.py")

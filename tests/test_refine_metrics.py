@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from t2mjax.geometry import metrics, skeleton
 
@@ -23,6 +24,7 @@ def test_root_jerk_of_a_cubic_is_six_times_its_coefficient():
                                atol=1e-2)  # a parabola has none (float32 round-off x 27000)
 
 
+@pytest.mark.slow
 def test_root_jerk_counts_only_windows_inside_valid_len_and_is_zero_for_short_clips():
     joints = np.array(_pelvis_on(lambda t: 0.5 * t**3, 40))
     joints[20:, skeleton.PELVIS, 0] = 99.0  # past valid_len: garbage that must not count
@@ -32,6 +34,7 @@ def test_root_jerk_counts_only_windows_inside_valid_len_and_is_zero_for_short_cl
     assert bool(jnp.all(jnp.isfinite(gradient)))  # a still pelvis: finite, not NaN
 
 
+@pytest.mark.slow
 def test_path_and_timing_deviation():
     path = jnp.asarray(np.random.default_rng(0).normal(size=(2, 30, 2)))
     moved = path + jnp.array([0.3, 0.4])  # 0.5 m everywhere

@@ -28,6 +28,7 @@ def _walk():
     return constraints.parse_waypoints("0,0,0;63,1,1")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("min_batch", [10 ** 6, buckets.MAX_BATCH + 1, 0, -1, 2.0, True, "8"])
 def test_a_min_batch_out_of_bounds_is_refused_at_once(engine, min_batch):
     start, compiled = time.monotonic(), engine.compile_count
@@ -59,6 +60,7 @@ def test_a_target_beyond_the_bound_is_refused(value):
         constraints.parse_waypoints(f"0,0,0;63,{value[0]!r},{value[1]!r}")
 
 
+@pytest.mark.slow
 def test_the_farthest_accepted_target_gives_a_finite_clip_with_a_warning(engine):
     far = ConstraintList.empty().append(0, JOINT_ROOT_XZ, ROOT_XZ, (0, 0)).append(
         1, JOINT_ROOT_XZ, ROOT_XZ, (constraints.MAX_TARGET_M, -constraints.MAX_TARGET_M))
@@ -91,6 +93,7 @@ ROWS = st.lists(st.tuples(st.integers(-2, T + 2), st.floats(allow_nan=True, allo
                           st.floats(allow_nan=True, allow_infinity=True) | st.floats(-200, 200)), max_size=6)
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(ROWS)
 def test_any_list_the_type_accepts_gives_a_finite_clip(engine, rows):

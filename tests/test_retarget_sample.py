@@ -52,6 +52,7 @@ def test_bone_directions_follow_the_source(sample):
         assert mean[column] < (25.0 if bone in fitted else 0.01), (bone, mean[column])
 
 
+@pytest.mark.slow
 def test_heading_equals_the_sources_within_2_degrees(sample):
     for name, (_, joints, placed) in sample.items():
         assert np.abs(fidelity.heading_difference(joints, placed)).max() < 2.0, name
@@ -91,6 +92,7 @@ def test_feet_are_grounded_and_locomotion_goes_its_way(sample):
             assert travel < 0.1, (name, travel)
 
 
+@pytest.mark.slow
 def test_data_build_reads_a_foreign_bvh(tmp_path):
     """`t2mjax data build` finds the shipped map by the file's joint names (captions here from a .txt sidecar)."""
     source = tmp_path / "bandai"

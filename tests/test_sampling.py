@@ -106,6 +106,7 @@ def test_row_limits_stop_rows_early_without_changing_their_tokens():
         assert np.all(np.asarray(limited.ids[row, length:]) == PAD)
 
 
+@pytest.mark.slow
 def test_gpt_sample_limits_match_the_unlimited_prefix(smooth):
     _, params = smooth
     cond = conditions(CFG, 3, seed=4)
@@ -141,6 +142,7 @@ def test_sliding_window_refill_schedule_and_context():
     np.testing.assert_array_equal(cache["seen"], [[5, 6]])
 
 
+@pytest.mark.slow
 def test_jit_matches_disable_jit():
     def step_fn(token_B, cache, position):
         return jnp.sin(token_B[:, None] * 1.3 + position + jnp.arange(CODES + 1)) * 3.0, cache
@@ -166,6 +168,7 @@ def chi_square_pvalue(samples, probs):
     return scipy.stats.chisquare(counts, expected).pvalue
 
 
+@pytest.mark.slow
 def test_temperature_top_k_top_p_distributions():
     logits_V = jnp.array([2.0, 1.5, 1.0, 0.2, -0.5, -1.0, 0.0, 0.5])
     logits_BV = jnp.tile(logits_V, (6000, 1))
@@ -216,6 +219,7 @@ def conditions(cfg, batch, seed):
     return np.random.default_rng(seed).normal(size=(batch, cfg.clip_dim)).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_greedy_reproduces_reference_sample(sharp):
     model, params = sharp
     cond = conditions(CFG, 12, seed=0)
@@ -234,6 +238,7 @@ def test_greedy_reproduces_reference_sample(sharp):
     assert len(lengths) > 1, "all rows had the same length: the per-row END test is vacuous"
 
 
+@pytest.mark.slow
 def test_fixed_key_is_deterministic(smooth):
     _, params = smooth
     cond = conditions(CFG, 6, seed=1)
@@ -246,6 +251,7 @@ def test_fixed_key_is_deterministic(smooth):
     assert not np.array_equal(first.ids, other.ids)
 
 
+@pytest.mark.slow
 def test_first_step_distribution_matches_softmax(smooth):
     model, params = smooth
     cond = conditions(CFG, 1, seed=2)
@@ -300,6 +306,7 @@ def check_windows(model, cfg, cond_row, history, first_new, window):
         np.testing.assert_array_equal(predicted, history[indices], err_msg=f"window starting at {start}")
 
 
+@pytest.mark.slow
 def test_600_frames_is_one_call_of_150_tokens_and_windows_match_fresh_forwards(long_model):
     model, params = long_model
     tokens = 600 // 4  # 600 frames at 4 frames per token
@@ -313,6 +320,7 @@ def test_600_frames_is_one_call_of_150_tokens_and_windows_match_fresh_forwards(l
         check_windows(model, LONG_CFG, cond[row], np.asarray(output.ids[row]), 0, 25)
 
 
+@pytest.mark.slow
 def test_cap_and_reinfer_continues_the_kept_tokens_under_a_new_caption(long_model):
     model, params = long_model
     cond_new = conditions(LONG_CFG, 2, seed=4)

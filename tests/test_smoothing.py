@@ -98,6 +98,7 @@ def shared_clips(examples_dir):
     return {name: dict(np.load(examples_dir / name / "motion.npz")) for name in CLIP_NAMES}
 
 
+@pytest.mark.slow
 def test_encoded_root_matches_the_float64_schedule_on_all_shared_clips(shared_clips):
     assert len(shared_clips) == 8
     for name, clip in shared_clips.items():
@@ -126,6 +127,7 @@ def test_final_pass_known_answer():
                                atol=1e-6, rtol=0)
 
 
+@pytest.mark.slow
 def test_tube_bound_and_near_optimal_inside():
     pelvis = _noisy_curve(96)
     smoothed = np.asarray(smooth(jnp.asarray(pelvis, jnp.float32)), np.float64)
@@ -150,6 +152,7 @@ def test_wiggle_inside_tube_becomes_straight_line():
     assert np.all(np.linalg.norm(smoothed - pelvis, axis=1) <= _tube_bound(pelvis, smoothing.MARGIN))
 
 
+@pytest.mark.slow
 def test_batched_equals_per_clip():
     paths = np.stack([_noisy_curve(24, seed) for seed in range(3)]).astype(np.float32)
     batched = np.asarray(smooth(paths))
@@ -159,6 +162,7 @@ def test_batched_equals_per_clip():
     # jit against disable_jit: tests/test_motion.py, through encode_features.
 
 
+@pytest.mark.slow
 def test_padded_rows_match_the_float64_schedule(shared_clips):
     # Every shared clip of 128-255 frames plus crops at both ends of that range, in one padded batch.
     pelvis = {name: clip["posed_joints"][:, 0][:, (0, 2)] for name, clip in shared_clips.items()}
@@ -176,6 +180,7 @@ def test_padded_rows_match_the_float64_schedule(shared_clips):
         np.testing.assert_array_equal(out[index, len(row):], 0.0)
 
 
+@pytest.mark.slow
 def test_gradient_is_finite_and_nonzero():
     pelvis = jnp.asarray(_noisy_curve(40), jnp.float32)
     grad = jax.jit(jax.grad(lambda p: jnp.sum(smoothing.smooth_root_xz(p) ** 2)))(pelvis)

@@ -68,6 +68,7 @@ def _assert_equal_to_generate(items, clip, T, chunk):
     return chunks
 
 
+@pytest.mark.slow
 def test_the_receptive_field_is_where_a_changed_token_reaches(engine):
     # An independent check of decoder_reach against the decoder itself: change one token, see which frames move;
     # cut the clip short, see which frames first differ from the whole decode. The released sizes at a small width.
@@ -92,6 +93,7 @@ def test_the_receptive_field_is_where_a_changed_token_reaches(engine):
     assert decoder_reach.reach(vq.VQConfig(input_width=310)) == (22, 22)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("T, chunk, seed", [(200, 30, 3), (150, 7, 1), (256, 45, 2)])  # one frame bucket: one compile
 def test_streamed_frames_equal_generate(engine, T, chunk, seed):
     items, clip = _streamed(engine, T, jax.random.PRNGKey(seed), chunk, f"0,0,0;100,1.5,4;{T - 1},0,8")
@@ -99,6 +101,7 @@ def test_streamed_frames_equal_generate(engine, T, chunk, seed):
     assert chunks[0].tokens < len(clip.tokens)  # the first chunk came before the body was sampled
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("scale", [0.1, 0.0])
 def test_streamed_frames_equal_generate_through_follow_up_rounds(engine, scale):
     std = engine.weights.std
@@ -134,6 +137,7 @@ def test_no_compilation_between_chunks(engine):
         jax.monitoring.unregister_event_duration_listener(listener)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("chunk", [0, -3, 2.5, True])
 def test_a_bad_chunk_is_named(engine, chunk):
     with pytest.raises(ValueError, match="chunk"):

@@ -87,6 +87,7 @@ def packaged_bundle(directory, parts, **options):
     return bundle.save_bundle(directory, parts, synthetic_stats(), LAYOUT, {}, text_package=PACKAGE, **options)
 
 
+@pytest.mark.slow
 def test_the_manifest_names_the_package_and_the_bundle_holds_no_copy(fake_package, tmp_path):
     loaded = packaged_bundle(tmp_path / "b", fake_package)
     entry = loaded.manifest[bundle.TEXT_ENCODER]
@@ -99,6 +100,7 @@ def test_the_manifest_names_the_package_and_the_bundle_holds_no_copy(fake_packag
                                   variables["params"]["embeddings"]["word_embeddings"]["embedding"])
 
 
+@pytest.mark.slow
 def test_the_engine_encodes_with_the_packaged_encoder(fake_package, tmp_path):
     engine = Engine.load(packaged_bundle(tmp_path / "b", fake_package).path)
     assert engine.text_kind == "minilm" and isinstance(engine.captions, SentenceEncoder)
@@ -110,6 +112,7 @@ def test_the_engine_encodes_with_the_packaged_encoder(fake_package, tmp_path):
     assert clip.features.shape == (64, 369) and np.isfinite(clip.features).all()
 
 
+@pytest.mark.slow
 def test_a_missing_package_names_it_and_its_install_command(fake_package, tmp_path, monkeypatch):
     written = packaged_bundle(tmp_path / "b", fake_package)
     monkeypatch.setattr(minilm_package, "PACKAGE", "no_such_minilm_package")
@@ -118,6 +121,7 @@ def test_a_missing_package_names_it_and_its_install_command(fake_package, tmp_pa
         bundle.load_bundle(written.path)
 
 
+@pytest.mark.slow
 def test_another_version_of_the_package_is_refused(fake_package, tmp_path, monkeypatch):
     written = packaged_bundle(tmp_path / "b", fake_package)
     other = jax.tree_util.tree_map(np.asarray, minilm.init(jax.random.key(9), fake_package["minilm"][1]))
@@ -145,6 +149,7 @@ def test_a_bad_text_encoder_entry_is_named(fake_package, tmp_path, field, value,
         bundle.load_bundle(written.path)
 
 
+@pytest.mark.slow
 def test_a_packaged_encoder_beside_an_embedded_copy_is_refused(fake_package, tmp_path):
     embedded = bundle.save_bundle(tmp_path / "e", fake_package, synthetic_stats(), LAYOUT, {})
     manifest_path = tmp_path / "e" / bundle.MANIFEST
@@ -155,6 +160,7 @@ def test_a_packaged_encoder_beside_an_embedded_copy_is_refused(fake_package, tmp
         bundle.load_bundle(embedded.path)
 
 
+@pytest.mark.slow
 def test_an_embedded_encoder_still_loads_without_the_package(fake_package, tmp_path, monkeypatch):
     embedded = bundle.save_bundle(tmp_path / "e", fake_package, synthetic_stats(), LAYOUT, {})
     monkeypatch.setattr(minilm_package, "PACKAGE", "no_such_minilm_package")
@@ -162,6 +168,7 @@ def test_an_embedded_encoder_still_loads_without_the_package(fake_package, tmp_p
     assert loaded.manifest[bundle.TEXT_ENCODER] == "minilm" and os.path.isdir(tmp_path / "e" / "minilm")
 
 
+@pytest.mark.slow
 def test_the_licence_is_recorded_and_checked(fake_package, tmp_path):
     licence = {"spdx": "CC-BY-NC-4.0", "attribution": "Bandai Namco Research Inc."}
     loaded = packaged_bundle(tmp_path / "b", fake_package, licence=licence)

@@ -70,6 +70,7 @@ def table_bundle(tmp_path_factory):
     return directory
 
 
+@pytest.mark.slow
 def test_an_engine_without_clip_says_which_caption_it_used(table_bundle):
     engine = Engine.load(table_bundle)
     assert engine.text_kind == "text"
@@ -80,6 +81,7 @@ def test_an_engine_without_clip_says_which_caption_it_used(table_bundle):
                                     f"training caption {CAPTIONS[1]!r}")
 
 
+@pytest.mark.slow
 def test_a_bundle_holds_one_text_encoder(tmp_path):
     parts = with_controller_features(synthetic_parts("tiny"), "seeded")
     cfg = text_table.TextTableConfig(captions=CAPTIONS, width=parts["gpt"][1].clip_dim)
@@ -95,6 +97,7 @@ def test_a_bundle_holds_one_text_encoder(tmp_path):
                                                                       "fps": 30.0}, {})
 
 
+@pytest.mark.slow
 def test_a_controller_of_caption_classes_in_a_clip_bundle(tmp_path):
     parts = with_controller_features(synthetic_parts("tiny"), "class", caption_dim=caption_features.CLASS_DIM)
     bundle.save_bundle(tmp_path / "b", parts, synthetic_stats(), {"root_mode": "absolute", "face_sign": -1.0,

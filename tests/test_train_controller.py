@@ -72,6 +72,7 @@ def test_waypoint_modes(mode):
         waypoints.sample_frames(rng, T, "everything")
 
 
+@pytest.mark.slow
 def test_losses_vanish_on_the_ground_truth():
     generated = paths.generate_paths(6, 60, seed=3)
     tcfg = _tcfg(window=60)
@@ -94,6 +95,7 @@ def test_turn_keeps_facing_along_the_turned_path():
     np.testing.assert_allclose(facing, np.pi / 2)
 
 
+@pytest.mark.slow
 def test_mixed_batches_hold_real_rows_and_resume(dataset_dir):
     tcfg = _tcfg(weight_body_skate=1.0)
     dataset, _ = holdout.open_dataset(dataset_dir, ["clip3"])
@@ -116,6 +118,7 @@ def test_mixed_batches_hold_real_rows_and_resume(dataset_dir):
     np.testing.assert_allclose(np.linalg.norm(first["path"][2], axis=-1), np.linalg.norm(body_P, axis=-1), atol=1e-5)
 
 
+@pytest.mark.slow
 def test_errors_are_clear(dataset_dir, monkeypatch):
     with pytest.raises(ValueError, match="caption_dim is 64.*512 wide"):
         controller_captions.build("class", ["a person walks"], 64)

@@ -40,6 +40,7 @@ def _warp_rate_reference(body_P, ctrl_P, eps_time=1e-3):
     return np.mean((np.diff(tau)[:valid - 1] - 1.0) ** 2)
 
 
+@pytest.mark.slow
 def test_the_body_on_its_own_path_costs_nothing_but_its_own_skate():
     body = _body()
     P, head, delta = _own(body)
@@ -50,6 +51,7 @@ def test_the_body_on_its_own_path_costs_nothing_but_its_own_skate():
     np.testing.assert_allclose(terms["body_skate"], own_skate[0], rtol=0.02, atol=2e-3)
 
 
+@pytest.mark.slow
 def test_a_path_twice_as_fast_and_a_turned_facing():
     body = _body()
     P, head, delta = _own(body)

@@ -68,6 +68,7 @@ def test_medians_are_over_cases():
     assert "| controller | **overall** | 5 | 3.00 |" in table
 
 
+@pytest.mark.slow
 def test_cases_of_named_clips_only(examples_dir, tmp_path):
     dataset = clip_dataset(examples_dir, ("05_root_path", "06_root_waypoints"), tmp_path / "ds")
     built = cases_io.build_cases(dataset, ["single_keyframe"], 2, 64, clips=["06_root_waypoints"])

@@ -71,6 +71,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_loss_and_gradients_match_torch_given_the_same_plan(case):
     objective, lengths, has_end, width, key_seed = CASES[case]
@@ -96,6 +97,7 @@ def test_loss_and_gradients_match_torch_given_the_same_plan(case):
     assert max(float(jnp.max(jnp.abs(g))) for g in jax.tree_util.tree_leaves(grads)) > 1e-2
 
 
+@pytest.mark.slow
 def test_jitted_step_is_plan_loss_then_torch_adamw():
     lengths = [11, 10, 3, 0]
     batch = _batch(_random_rows(lengths, 11, seed=2), lengths)

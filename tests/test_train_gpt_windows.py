@@ -37,6 +37,7 @@ def _batch(rows, lengths, seed=0, has_end=None):
     return batch
 
 
+@pytest.mark.slow
 def test_sequences_are_the_dataset_rows():
     rng = np.random.default_rng(4)
     lengths = rng.integers(0, 40, 64)
@@ -73,6 +74,7 @@ def test_data_layer_rows_are_the_targets_as_they_are():
     np.testing.assert_array_equal(np.asarray(weight), np.asarray(batch["ids"]) != CFG.pad_id)
 
 
+@pytest.mark.slow
 def test_plans_follow_the_published_and_windowed_rules():
     lengths = np.full(4000, 40)
     batch = _batch([np.arange(40) % CFG.num_vq] * len(lengths), lengths)

@@ -27,6 +27,7 @@ def _clip_features(examples_dir):
     return features[:64], data["posed_joints"][:64]
 
 
+@pytest.mark.slow
 def test_eval_decodes_to_the_clip_joints_and_measures_cm(examples_dir):
     features, joints = _clip_features(examples_dir)
     active = np.concatenate([np.arange(0, 95), np.arange(95 + 59, 369)])  # 59 rotation dims inactive
@@ -58,6 +59,7 @@ def test_eval_decodes_to_the_clip_joints_and_measures_cm(examples_dir):
         vq_eval.BodyLayout(mean, std, active, features[0, :10])
 
 
+@pytest.mark.slow
 def test_aligned_mpjpe_ignores_root_drift_and_bone_error_sees_stretched_bones(examples_dir):
     _, joints = _clip_features(examples_dir)
     drift = np.cumsum(np.full((len(joints), 1, 3), 0.01), axis=0)  # 1 cm per frame on each axis, every joint
@@ -97,6 +99,7 @@ def test_state_saves_and_restores_with_orbax_and_resumes_identically(tmp_path):
     jax.tree_util.tree_map(np.testing.assert_array_equal, resumed, ahead)
 
 
+@pytest.mark.slow
 def test_configs_round_trip_through_json_and_the_orig_quantizer_trains_its_table():
     tcfg = steps.VQTrainConfig(vq_objective.VQObjective((4, 5, 6)), OPTIM)
     assert steps.VQTrainConfig.from_dict(json.loads(json.dumps(tcfg.to_dict()))) == tcfg

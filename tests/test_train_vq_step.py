@@ -61,6 +61,7 @@ def test_position_dims_follow_the_layouts():
         optim.OptimConfig(lr=1e-3, b1=0.9, b2=0.99, weight_decay=0.0, milestones=(5, 2))
 
 
+@pytest.mark.slow
 def test_one_step_loss_and_gradients_match_torch(pair):
     ref, variables, cfg, tcfg, batches = pair
     x = batches[0]
@@ -88,6 +89,7 @@ def test_one_step_loss_and_gradients_match_torch(pair):
         np.testing.assert_allclose(np.asarray(stats[name]), value.detach().numpy(), atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_three_jitted_steps_match_torch_adamw_with_warm_up_decay_and_clipping(pair):
     ref, variables, cfg, tcfg, batches = pair
     state = steps.init_vq_state(jax.random.key(0), cfg, tcfg, first_motion_BTC=batches[0], variables=variables)

@@ -122,14 +122,17 @@ def _check_decode_grid(ref, variables, cfg, seed):
             np.testing.assert_allclose(got, want, atol=DECODE_ATOL, rtol=0, err_msg=f"N={tokens} B={batch}")
 
 
+@pytest.mark.slow
 def test_decode_parity_tiny_263(tiny_263):
     _check_decode_grid(*tiny_263, seed=10)
 
 
+@pytest.mark.slow
 def test_decode_parity_full_size_310(full_310):
     _check_decode_grid(*full_310, seed=11)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("pair", ["tiny_263", "full_310"])
 def test_encode_ids_identical(pair, request):
     ref, variables, cfg = request.getfixturevalue(pair)
@@ -144,6 +147,7 @@ def test_encode_ids_identical(pair, request):
         assert len(np.unique(want)) > min(8, want.size // 2)  # a collapsed id map would prove little
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("quantizer", ["ema_reset", "orig"])
 def test_forward_matches_reference_values_and_gradients(quantizer):
     ref, variables, cfg = _pair(3, input_width=263, quantizer=quantizer, **TINY)
@@ -188,6 +192,7 @@ def _assert_stats(stats, quantizer, atol=1e-5):
     np.testing.assert_allclose(np.asarray(stats["code_sum"]), quantizer.code_sum.numpy(), atol=atol, rtol=0)
 
 
+@pytest.mark.slow
 def test_ema_update_matches_reference_when_batch_has_enough_vectors():
     ref, variables, cfg = _pair(4, input_width=263, **TINY)
     ref = _train_reference(ref)
@@ -210,6 +215,7 @@ def test_ema_update_matches_reference_when_batch_has_enough_vectors():
     assert 0 < used.sum() < cfg.nb_code  # both the EMA mean and the reset branch were exercised
 
 
+@pytest.mark.slow
 def test_ema_update_with_tiling_noise_matches_in_its_deterministic_parts():
     ref, variables, cfg = _pair(5, input_width=263, **TINY)
     ref = _train_reference(ref)
@@ -280,6 +286,7 @@ def test_decode_padded_compiles_once_per_bucket_and_equals_unpadded(tiny_263):
     assert ids.shape[1] == 32 and padded._cache_size() == 2  # the next bucket is a new shape
 
 
+@pytest.mark.slow
 def test_decode_padded_empty_rows_and_padding_rows(tiny_263):
     _, variables, cfg = tiny_263
     ids = jnp.zeros((2, 16), jnp.int32)
@@ -289,6 +296,7 @@ def test_decode_padded_empty_rows_and_padding_rows(tiny_263):
         vq.pad_token_rows([[1, 2, 3]], max_tokens=2)
 
 
+@pytest.mark.slow
 def test_jit_equals_eager(tiny_263):
     _, variables, cfg = tiny_263
     x = jnp.asarray(np.random.default_rng(17).standard_normal((2, 24, 263)), jnp.float32)

@@ -76,6 +76,7 @@ def assert_features_close(actual, expected, atol=1e-5):
 # ---------------------------------------------------------------- arc length and A-warp
 
 
+@pytest.mark.slow
 def test_arc_length_sums_steps_plus_time_term():
     points = jnp.array([[0.0, 0.0], [3.0, 4.0], [3.0, 4.0], [6.0, 8.0]])
     s = warp.arc_length(points, eps_time=0.01)
@@ -85,6 +86,7 @@ def test_arc_length_sums_steps_plus_time_term():
     assert np.all(np.diff(np.asarray(still)) > 0)
 
 
+@pytest.mark.slow
 def test_arc_length_gradient_is_finite_and_zero_at_zero_length_steps():
     grad = jax.grad(lambda p: jnp.sum(warp.arc_length(p)))(jnp.zeros((6, 2)))
     np.testing.assert_array_equal(grad, np.zeros((6, 2)))
@@ -93,6 +95,7 @@ def test_arc_length_gradient_is_finite_and_zero_at_zero_length_steps():
     np.testing.assert_allclose(grad, [[0.0, -1.0], [0.0, 1.0], [0.0, 0.0]], atol=1e-5)
 
 
+@pytest.mark.slow
 def test_a_warp_inverts_piecewise_linearly_and_clamps():
     s_body = jnp.array([0.0, 1.0, 3.0, 6.0])
     s_ctrl = jnp.array([0.0, 0.5, 2.0, 4.5, 6.0, 7.0])
@@ -115,6 +118,7 @@ def test_a_warp_gradient_flows_to_both_arc_lengths():
 # ---------------------------------------------------------------- resample
 
 
+@pytest.mark.slow
 def test_resample_on_frames_and_between_them(clips):
     features = jnp.asarray(clips(ZOMBIE))
     resample = jax.jit(warp.resample)
@@ -145,6 +149,7 @@ def test_resample_thresholds_contacts_after_interpolation():
 # ---------------------------------------------------------------- recompose: the definition
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [WALKING, DANCE, STANDING, ZOMBIE])
 def test_identity_on_own_path_and_heading(clips, name):
     features = jnp.asarray(clips(name))
@@ -158,6 +163,7 @@ def test_identity_on_own_path_and_heading(clips, name):
     np.testing.assert_array_equal(motion.contacts(out), motion.contacts(features))
 
 
+@pytest.mark.slow
 def test_face_sign_is_the_convention(clips):
     # The dance turns away from its travel by up to 113 degrees: only face_sign = -1 brings it back.
     features = jnp.asarray(clips(DANCE))
@@ -169,6 +175,7 @@ def test_face_sign_is_the_convention(clips):
     assert float(jnp.max(angles.angle_error(motion.heading_angle(out), theta + 2 * delta))) < 1e-4
 
 
+@pytest.mark.slow
 def test_root_on_path_and_heading_on_target(clips):
     features = jnp.asarray(clips(WALKING))
     frames = PATH_FRAMES
@@ -191,6 +198,7 @@ def test_root_on_path_and_heading_on_target(clips):
     np.testing.assert_allclose(motion.velocities(out[:valid_len]), motion.joint_velocities(joints), atol=1e-4)
 
 
+@pytest.mark.slow
 def test_standing_body_on_a_moving_path_runs_out_of_travel(clips):
     features = jnp.asarray(clips(STANDING))
     path = jnp.asarray(curvy_path(PATH_FRAMES, 3.0))
@@ -201,6 +209,7 @@ def test_standing_body_on_a_moving_path_runs_out_of_travel(clips):
     assert bool(jnp.all(jnp.isfinite(out)))
 
 
+@pytest.mark.slow
 def test_yaw_and_translation_equivariance(clips):
     features = jnp.asarray(clips(ZOMBIE))
     frames = PATH_FRAMES
@@ -233,6 +242,7 @@ def _reference_case(clips, frames, length, seed):
     return features, path, head, delta
 
 
+@pytest.mark.slow
 def test_matches_numpy_reference_batched(clips):
     # Two cases in one batch: one inside the body's travel, one past it (held tail).
     frames = PATH_FRAMES
@@ -250,6 +260,7 @@ def test_matches_numpy_reference_batched(clips):
     assert int(valid_len[0]) == frames and int(valid_len[1]) < frames
 
 
+@pytest.mark.slow
 def test_one_body_broadcasts_over_many_paths(clips):
     features = jnp.asarray(clips(ZOMBIE))
     frames = PATH_FRAMES
@@ -263,6 +274,7 @@ def test_one_body_broadcasts_over_many_paths(clips):
         assert int(single_len) == int(valid_len[index])
 
 
+@pytest.mark.slow
 def test_jit_matches_eager(clips):
     features, path, head, delta = (jnp.asarray(x) for x in _reference_case(clips, PATH_FRAMES, 6.5, 2))
     jitted, jitted_len = recompose(features, path, head, delta)
@@ -322,6 +334,7 @@ def _gradient_loss(body, weights, path, head, delta):
 _gradient_loss_jit = jax.jit(_gradient_loss)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["walking", "standing", "zero_length_path"])
 def test_gradients_are_finite_and_match_finite_differences(clips, case):
     with jax.enable_x64(True):
@@ -338,6 +351,7 @@ def test_gradients_are_finite_and_match_finite_differences(clips, case):
         check_grads(loss, (path, head, delta), order=1, modes=["rev"], eps=1e-8, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_gradients_finite_in_float32(clips):
     @jax.jit
     def grads(body, path, head, delta):
@@ -387,6 +401,7 @@ def _interpolate_on_circle(angle, tau):
     return jnp.arctan2(mixed[..., 1], mixed[..., 0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [WALKING, ZOMBIE])
 def test_a_warp_reduces_foot_skate_on_a_longer_path(clips, name):
     skate = warped_and_unwarped_skate(clips(name))
