@@ -56,6 +56,7 @@ def test_round_trip(saved, parts):
     assert components.load(saved / "gpt").config == parts["gpt"][1]
 
 
+@pytest.mark.slow
 def test_310_stats_and_never_overwrite_without_force(tmp_path, parts):
     directory = tmp_path / "b"
     small = {"vq": parts["vq"]}
@@ -79,6 +80,7 @@ def edit_json(path, change):
     path.write_text(json.dumps(data))
 
 
+@pytest.mark.slow
 def test_missing_manifest_and_directory(saved, tmp_path):
     directory = copy_of(saved, tmp_path)
     os.remove(directory / "manifest.json")
@@ -101,6 +103,7 @@ def test_missing_manifest_and_directory(saved, tmp_path):
     (lambda m: m["components"].update(ctrl=m["components"]["vq"]), r"components.ctrl: unknown component"),
     (lambda m: m["components"]["gpt"].update(dir="../vq"), r"components.gpt must be \{'dir': 'gpt'"),
 ])
+@pytest.mark.slow
 def test_bad_manifest_names_the_field(saved, tmp_path, change, message):
     directory = copy_of(saved, tmp_path)
     edit_json(directory / "manifest.json", change)
@@ -108,6 +111,7 @@ def test_bad_manifest_names_the_field(saved, tmp_path, change, message):
         bundle.load_bundle(directory)
 
 
+@pytest.mark.slow
 def test_missing_and_changed_stats_files(saved, tmp_path):
     directory = copy_of(saved, tmp_path)
     os.remove(directory / "ConstFill.npy")
@@ -118,6 +122,7 @@ def test_missing_and_changed_stats_files(saved, tmp_path):
         bundle.load_bundle(directory)
 
 
+@pytest.mark.slow
 def test_flipped_bytes_in_a_weight_file_are_found(saved, tmp_path):
     directory = copy_of(saved, tmp_path)
     files = sorted(p for p in (directory / "gpt" / "params").rglob("*") if p.is_file() and p.stat().st_size > 256)
@@ -129,6 +134,7 @@ def test_flipped_bytes_in_a_weight_file_are_found(saved, tmp_path):
         bundle.load_bundle(directory)
 
 
+@pytest.mark.slow
 def test_an_edited_config_is_found_and_verify_false_skips_the_checksums(saved, tmp_path):
     directory = copy_of(saved, tmp_path)
     edit_json(directory / "clip" / "component.json", lambda d: d["config"].update(matmul_precision="default"))
@@ -156,12 +162,14 @@ def bad_stats(name, value):
     (bad_stats("ConstFill", np.zeros(60, np.float32)), r"stats: ConstFill must have shape \(59,\)"),
     ({k: v for k, v in fake_stats().items() if k != "Std"}, r"stats: expected exactly .* missing \['Std'\]"),
 ])
+@pytest.mark.slow
 def test_bad_stats_name_the_field(tmp_path, parts, stats, message):
     with pytest.raises(ValueError, match=message):
         bundle.save_bundle(tmp_path / "b", {"vq": parts["vq"]}, stats, LAYOUT, {})
     assert not (tmp_path / "b").exists()
 
 
+@pytest.mark.slow
 def test_std_zero_on_an_inactive_dim_is_allowed(tmp_path, parts):
     stats = fake_stats()
     inactive = np.setdiff1d(np.arange(369), stats["ActiveDims"])
@@ -169,6 +177,7 @@ def test_std_zero_on_an_inactive_dim_is_allowed(tmp_path, parts):
     bundle.save_bundle(tmp_path / "b", {"vq": parts["vq"]}, stats, LAYOUT, {})
 
 
+@pytest.mark.slow
 def test_tree_that_does_not_match_its_config(saved, tmp_path):
     directory = copy_of(saved, tmp_path)
     edit_json(directory / "controller" / "component.json", lambda d: d["config"].update(hidden_dim=25))
@@ -176,6 +185,7 @@ def test_tree_that_does_not_match_its_config(saved, tmp_path):
         bundle.load_bundle(directory, verify=False)
 
 
+@pytest.mark.slow
 def test_inconsistent_components(tmp_path, parts):
     gpt_variables, gpt_cfg, meta = parts["gpt"]
     other = dict(parts)
@@ -185,6 +195,7 @@ def test_inconsistent_components(tmp_path, parts):
         bundle.save_bundle(tmp_path / "b", other, fake_stats(), LAYOUT, {})
 
 
+@pytest.mark.slow
 def test_bad_save_arguments(tmp_path, parts):
     with pytest.raises(ValueError, match=r"components: unknown names \['body'\]"):
         bundle.save_bundle(tmp_path / "b", {"body": parts["vq"]}, fake_stats(), LAYOUT, {})

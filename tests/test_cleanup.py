@@ -110,6 +110,7 @@ def test_contacts_of_feet_in_the_air_are_dropped_and_not_pinned(batch):
 # ---------------------------------------------------------------- skate removed
 
 
+@pytest.mark.slow
 def test_skate_drops_to_ground_truth_level_without_moving_the_path(batch):
     truth = {row: _foot_figures(batch["features"][row])[0] for row in batch["clips"]}
     truth_mean = np.mean(list(truth.values()))
@@ -145,6 +146,7 @@ def _bone_mismatch(features, offsets):
     return np.linalg.norm(joints[:, 1:] - joints[:, parents[1:]] - driven, axis=-1)
 
 
+@pytest.mark.slow
 def test_rotations_still_drive_the_positions(batch, examples_dir):
     offsets = skeleton.bone_offsets(np.load(examples_dir / "somaskel30_rest_joints.npy"))
     for row in batch["skating"]:
@@ -181,6 +183,7 @@ def _check_pins_against_reference(features, out, valid_len, pin):
     return checked
 
 
+@pytest.mark.slow
 def test_pins_match_the_numpy_reference(batch):
     checked = 0
     for row in batch["skating"]:
@@ -203,6 +206,7 @@ def test_pin_at_span_start_matches_the_numpy_reference(batch):
     assert checked > 200
 
 
+@pytest.mark.slow
 def test_held_tail_stays_a_copy_of_the_last_valid_frame(batch):
     shortened = [row for row in batch["skating"] if batch["valid_len"][row] < CLIP_FRAMES]
     assert shortened
@@ -229,6 +233,7 @@ def test_batched_equals_per_clip(batch):
 # ---------------------------------------------------------------- degenerate inputs
 
 
+@pytest.mark.slow
 def test_degenerate_inputs_give_finite_output_and_say_why(batch):
     report, rows = batch["report"], batch["degenerate"]
     for name, row in rows.items():

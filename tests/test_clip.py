@@ -155,6 +155,7 @@ def test_batch_padding_changes_nothing_and_new_captions_do_not_recompile():
     assert [buckets.power_of_two(b) for b in (1, 2, 3, 8, 9, 100)] == [1, 2, 4, 8, 16, 128]
 
 
+@pytest.mark.slow
 def test_tokens_after_the_end_token_do_not_matter_and_before_it_do():
     params = clip.init(jax.random.PRNGKey(2), TINY)
     ids = np.zeros((1, TINY.context_length), dtype=np.int32)

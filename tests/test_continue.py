@@ -166,6 +166,7 @@ def test_a_standing_continuation_gets_the_follow_up_rounds(tiny_bundle, clip):
     (dict(clip="not a clip"), r"clip: expected a Clip"),
     (dict(key=3), r"key: expected one PRNG key"),
 ])
+@pytest.mark.slow
 def test_clear_errors(engine, clip, change, message):
     args = dict(clip=clip, frame=90, caption=NEW_CAPTION, waypoints="150,1,1", T=270, key=jax.random.PRNGKey(0))
     args.update(change)

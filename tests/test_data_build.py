@@ -168,6 +168,7 @@ def test_humanml3d_tree_comes_back(tmp_path):
     np.testing.assert_array_equal(stats["Std"], 2.0)
 
 
+@pytest.mark.slow
 def test_mirrored_copies_and_bones_stats(copied, tmp_path):
     root, _, _ = copied
     report = build.build_dataset([root], tmp_path / "mirrored", mirror_clips=True, batch_size=BATCH)

@@ -131,6 +131,7 @@ def test_page_is_served_on_loopback_and_says_synthetic(app):
     assert synthetic.NOTICE in app.banner.content
 
 
+@pytest.mark.slow
 def test_waypoints_through_the_gui(app):
     app.frames_slider.value = 40
     app.preset_mode.value = "small_traj"
@@ -308,6 +309,7 @@ def test_align_to_puts_frame_zero_at_the_given_root_and_heading(app):
                                atol=1e-5, rtol=0)
 
 
+@pytest.mark.slow
 def test_autoplay_advances_the_frame(app):
     import time
 
@@ -326,6 +328,7 @@ def test_autoplay_advances_the_frame(app):
     _check_skeleton(app, int(app.frame_slider.value))
 
 
+@pytest.mark.slow
 def test_a_second_server_stops_within_bounded_time(app):
     import socket
     import time

@@ -108,6 +108,7 @@ def test_a_malformed_constraints_file_is_a_clear_error(setup, capsys, tmp_path):
     assert code == 1 and f"t2mjax eval: error: case '{first}'" in err and "is not valid JSON" in err
 
 
+@pytest.mark.slow
 def test_a_case_longer_than_its_clip_is_a_clear_error(setup, capsys, tmp_path):
     cases = _cases(setup, capsys, tmp_path)
     manifest = json.loads((cases / "cases.json").read_text())
@@ -127,6 +128,7 @@ def test_a_case_longer_than_its_clip_is_a_clear_error(setup, capsys, tmp_path):
     ({"max_frames": 32}, [], "64 frames is more than the controller"),
     (None, ["--systems", "controller"], "need a trained controller (--controller RUN/controller)"),
 ])
+@pytest.mark.slow
 def test_a_controller_or_system_that_does_not_match_is_a_clear_error(setup, capsys, tmp_path, controller, extra,
                                                                       message):
     argv = ["--dataset", setup["dataset"], "--out", str(tmp_path / "x"), *BASE, *extra]
@@ -136,6 +138,7 @@ def test_a_controller_or_system_that_does_not_match_is_a_clear_error(setup, caps
     assert code == 1 and message in err, err
 
 
+@pytest.mark.slow
 def test_a_directory_that_is_not_a_controller_is_a_clear_error(setup, capsys, tmp_path):
     code, _, err = run(["--dataset", setup["dataset"], "--controller", setup["dataset"], "--systems", "controller",
                         "--out", str(tmp_path / "x"), *BASE], capsys)

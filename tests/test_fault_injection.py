@@ -101,6 +101,7 @@ def test_every_config_field_edit_is_found(saved):
     ("clip", "layer_norm_eps", 1e5, r"layer_norm_eps: must be a float in \(0, 0.01\)"),
     ("gpt", "n_head", 3, r"embed_dim: 32 is not divisible by n_head = 3"),
 ])
+@pytest.mark.slow
 def test_the_loader_applies_the_converter_rules_even_without_checksums(saved, tmp_path, component, field, value,
                                                                        message):
     directory = tmp_path / "edited"
@@ -113,6 +114,7 @@ def test_the_loader_applies_the_converter_rules_even_without_checksums(saved, tm
         Engine.load(directory, verify=False)
 
 
+@pytest.mark.slow
 def test_std_zero_is_refused_even_without_checksums(saved, tmp_path):
     directory = tmp_path / "std"
     shutil.copytree(saved, directory)
@@ -214,6 +216,7 @@ def test_the_published_layouts_damaged(assets, tmp_path, capsys, file_name, chan
     assert "Traceback" not in err and not (tmp_path / "bundle").exists()
 
 
+@pytest.mark.slow
 def test_a_tree_without_its_metadata_says_so(saved, tmp_path):
     directory = tmp_path / "component"
     shutil.copytree(saved / "gpt", directory)
@@ -224,6 +227,7 @@ def test_a_tree_without_its_metadata_says_so(saved, tmp_path):
         components.load(directory, verify=False)
 
 
+@pytest.mark.slow
 def test_an_unknown_component_version_or_kind(saved, tmp_path):
     directory = tmp_path / "component"
     shutil.copytree(saved / "vq", directory)

@@ -87,6 +87,7 @@ def test_waypoints_beyond_the_trained_speed_are_warned_and_recorded(tiny_bundle,
     assert near.notes and all(note.startswith("foot cleanup: ") for note in near.notes)  # no speed warning
 
 
+@pytest.mark.slow
 def test_a_waypoint_at_negative_x_in_the_space_form(tiny_bundle, tmp_path, capsys):
     code, _, err = run(["generate", "--bundle", tiny_bundle["bundle"], "--caption", "walk", "--frames", "64",
                         "--waypoints", "-5,0,0", "--out", str(tmp_path / "a.npz")], capsys)

@@ -96,6 +96,7 @@ def test_the_field_must_name_the_bundles_text_component(clip_bundle, tmp_path):
     ("clip", "minilm", "the gpt was trained on 'clip' caption features, but the bundle's text encoder is a minilm"),
     ("minilm", "seeded", "the controller was trained on 'seeded' caption features, but the bundle's text encoder"),
 ])
+@pytest.mark.slow
 def test_features_must_be_the_ones_the_models_were_trained_on(tmp_path, gpt_kind, controller_kind, message):
     with pytest.raises(ValueError, match=message):
         bundle.save_bundle(tmp_path / "b", minilm_parts(gpt_kind, controller_kind), synthetic_stats(), LAYOUT, {})

@@ -94,6 +94,7 @@ def test_a_clip_does_not_depend_on_its_batch_mates(placement, refined):
     np.testing.assert_allclose(swapped.after[:, ::-1], refined.after, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_the_timing_stays_monotone_inside_the_body_and_held_after_valid_len(placement):
     offsets = refine.zero_offsets(placement)
     offsets["timing"] = jnp.asarray(np.random.default_rng(0).normal(scale=3.0, size=placement.tau.shape), jnp.float32)
@@ -130,6 +131,7 @@ def test_check_grads_through_one_refinement_step_float64(bodies):
         check_grads(loss, (offsets,), order=1, modes=["rev"], eps=1e-7, atol=1e-4, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_degenerate_inputs_give_finite_results(bodies):
     body = np.stack([bodies[0]] * 2)  # two rows: the fixture's shapes, so no new compilation
     body[0, :, motion.CONTACTS] = 0.0  # no contacts
@@ -166,6 +168,7 @@ def test_steps_and_weights_compile_nothing_new(placement, refined):
     assert compiles.count == 0
 
 
+@pytest.mark.slow
 def test_bad_requests_name_the_field(placement):
     with pytest.raises(ValueError, match="steps"):
         refine.refine(placement, objectives.DEFAULT, steps=-1)

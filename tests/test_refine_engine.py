@@ -82,6 +82,7 @@ def test_the_npz_round_trip_keeps_what_refine_needs(engine, clips, tmp_path):
     np.testing.assert_allclose(from_file[0].features, in_memory[0].features, atol=1e-6, rtol=0)
 
 
+@pytest.mark.slow
 def test_clips_refine_cannot_rerun_are_refused(engine, clips, tmp_path):
     path = outputs.save_clip(tmp_path / "old.npz", clips[0])
     with np.load(path) as data:  # a file written before tau was stored

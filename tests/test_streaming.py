@@ -144,6 +144,7 @@ def test_a_bad_chunk_is_named(engine, chunk):
         engine.stream(CAPTION, constraints.parse_waypoints(WAYPOINTS), 200, jax.random.PRNGKey(0), chunk=chunk)
 
 
+@pytest.mark.slow
 def test_a_bad_request_fails_at_the_call(engine):
     with pytest.raises(ValueError, match="T"):
         engine.stream(CAPTION, constraints.parse_waypoints(WAYPOINTS), 0, jax.random.PRNGKey(0))

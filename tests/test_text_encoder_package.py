@@ -139,6 +139,7 @@ def test_another_version_of_the_package_is_refused(fake_package, tmp_path, monke
     ("sha256", "abc", r"\.sha256: must be 64 lowercase hex digits"),
     ("extra", 1, r"exactly the keys \['kind', 'source', 'sha256'\]"),
 ])
+@pytest.mark.slow
 def test_a_bad_text_encoder_entry_is_named(fake_package, tmp_path, field, value, message):
     written = packaged_bundle(tmp_path / "b", fake_package)
     manifest_path = tmp_path / "b" / bundle.MANIFEST
