@@ -8,7 +8,6 @@ Ids 0..num_vq-1 are VQ codes, num_vq is END and num_vq + 1 is PAD; the head pred
 Submodules carry the torch attribute names, so convert/gpt.py is a mapping table; each block's query, key and
 value are one fused `qkv` projection (one 512 x 1536 kernel streams faster on XLA:CPU than three 512 x 512).
 The learned `pos_embedding` of the original is never used in its forward and has no counterpart here.
-Its dense layers are t2mjax/nn/linear_layers.py's: nn.Dense's parameters, a faster weight gradient on XLA:CPU.
 Sampling is `sample` / `continue_sample` at the end; the loop itself is model-agnostic (t2mjax/nn/sampling.py).
 """
 
@@ -23,7 +22,6 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from t2mjax.nn import kv_cache, sampling
-from t2mjax.nn.linear_layers import Dense
 from t2mjax.core.attention import attend
 from t2mjax.core.config import DictConfig
 
@@ -94,7 +92,7 @@ def sinusoid_table(block_size, embed_dim):
 
 
 def _dense(features, name, use_bias=True):
-    return Dense(features, use_bias=use_bias, kernel_init=nn.initializers.normal(INIT_STD), name=name)
+    return nn.Dense(features, use_bias=use_bias, kernel_init=nn.initializers.normal(INIT_STD), name=name)
 
 
 def _layer_norm(name):

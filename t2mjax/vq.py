@@ -10,7 +10,7 @@ non-gradient collection 'vq_stats' (with `code_sum` and `code_count` while train
 `decode_padded` decodes clips of many lengths at one bucketed token count, masking every activation past each
 clip's end to zero before the next convolution: exactly torch's zero padding at a clip's true end, so padded
 decoding equals unpadded decoding of each clip (to float reassociation, ~1e-6).
-The convolutions are t2mjax/nn/linear_layers.py's Conv1D: nn.Conv's parameters, run as matmuls (faster to train).
+The convolutions are t2mjax/nn/conv1d.py's Conv1D: nn.Conv's parameters, run as matmuls (faster to train).
 """
 
 import dataclasses
@@ -24,7 +24,7 @@ import numpy as np
 
 from t2mjax.core import buckets
 from t2mjax.nn import vq_quantizer
-from t2mjax.nn.linear_layers import Conv1D
+from t2mjax.nn.conv1d import Conv1D
 from t2mjax.core.config import DictConfig
 from t2mjax.nn.vq_quantizer import QUANTIZERS
 

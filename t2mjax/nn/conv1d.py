@@ -1,10 +1,11 @@
-"""Dense and 1-D conv layers as plain matmuls whose backward writes x^T out before the weight gradient.
+"""A 1-D convolution as one matmul whose backward writes x^T out before the weight gradient (the VQ-VAE's layers).
 
-XLA:CPU runs the weight gradient x^T dy, a contraction over the rows, at about two thirds of its forward rate;
-the same product on a materialised x^T runs at the forward rate (bench/dense_grad.py, bench/results/train_steps.md).
-A 1-D convolution here is one such matmul over its k shifted (strided, dilated) inputs side by side, which on
-XLA:CPU trains faster than its own convolution (bench/results/train_steps.md). Both layers keep flax's parameter
-names and shapes (`nn.Dense`, `nn.Conv`), and equal them within float rounding.
+The convolution is one matmul over its k shifted (strided, dilated) inputs side by side. XLA:CPU runs a weight
+gradient x^T dy, a contraction over the rows, at about two thirds of its forward rate, and the same product on a
+materialised x^T at the forward rate (bench/dense_grad.py). Together they train the released VQ-VAE faster than
+XLA's own convolution does (bench/results/train_steps.md). Conv1D keeps `nn.Conv`'s parameter names and shapes
+and equals it within float rounding. (The GPT's dense layers gained nothing from the same matmul in the whole
+step, so they stay nn.Dense.)
 """
 
 import flax.linen as nn
@@ -29,24 +30,6 @@ def _matmul_backward(residuals, dy_MN):
 
 
 matmul.defvjp(_matmul_forward, _matmul_backward)
-
-
-class Dense(nn.Module):
-    """y = x W (+ b) over the last axis; parameters `kernel` [K, N] and `bias` [N], as `nn.Dense` names them."""
-
-    features: int
-    use_bias: bool = True
-    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
-
-    @nn.compact
-    def __call__(self, x):
-        kernel = self.param("kernel", self.kernel_init, (x.shape[-1], self.features), jnp.float32)
-        dtype = jnp.result_type(x, kernel)
-        y = matmul(x.reshape(-1, x.shape[-1]).astype(dtype), kernel.astype(dtype))
-        y = y.reshape(*x.shape[:-1], self.features)
-        if self.use_bias:
-            y = y + self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32).astype(dtype)
-        return y
 
 
 class Conv1D(nn.Module):

@@ -1,4 +1,4 @@
-"""nn/linear_layers.py: Dense and Conv1D against numpy float64 formulas and flax's own layers (nn.Dense, nn.Conv)."""
+"""nn/conv1d.py: its matmul and Conv1D against numpy float64 formulas and flax's own nn.Conv."""
 
 import flax.linen as nn
 import jax
@@ -7,34 +7,27 @@ import numpy as np
 import pytest
 from jax.test_util import check_grads
 
-from t2mjax.nn import linear_layers
+from t2mjax.nn import conv1d
 
 
 def _shapes(tree):
     return jax.tree.map(lambda a: (a.shape, a.dtype), tree)
 
 
-def test_dense_forward_and_gradients_match_the_formulas():
+def test_matmul_and_its_gradients_match_the_formulas():
     rng = np.random.default_rng(0)
-    x, w, b, dy = (rng.normal(size=s).astype(np.float32) for s in ((3, 5, 7), (7, 4), (4,), (3, 5, 4)))
-    variables = {"params": {"kernel": w, "bias": b}}
-    layer = linear_layers.Dense(4)
-    y = layer.apply(variables, x)
-    grads, dx = jax.grad(lambda v, x: jnp.sum(layer.apply(v, x) * dy), argnums=(0, 1))(variables, x)
+    x, w, dy = (rng.normal(size=s).astype(np.float32) for s in ((15, 7), (7, 4), (15, 4)))
+    y = conv1d.matmul(x, w)
+    dx, dw = jax.grad(lambda x, w: jnp.sum(conv1d.matmul(x, w) * dy), argnums=(0, 1))(x, w)
     x64, w64, dy64 = (a.astype(np.float64) for a in (x, w, dy))
-    np.testing.assert_allclose(y, x64 @ w64 + b, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(y, x64 @ w64, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(dx, dy64 @ w64.T, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(grads["params"]["kernel"], x64.reshape(-1, 7).T @ dy64.reshape(-1, 4), rtol=1e-5,
-                               atol=1e-4)
-    np.testing.assert_allclose(grads["params"]["bias"], dy64.sum((0, 1)), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(dw, x64.T @ dy64, rtol=1e-5, atol=1e-4)
 
 
-def test_parameter_trees_are_flax_s():
+def test_the_parameter_tree_is_nn_conv_s():
     x = jnp.zeros((2, 9, 6))
-    for use_bias in (True, False):
-        assert _shapes(jax.eval_shape(linear_layers.Dense(3, use_bias=use_bias).init, jax.random.key(0), x)) == \
-            _shapes(jax.eval_shape(nn.Dense(3, use_bias=use_bias).init, jax.random.key(0), x))
-    assert _shapes(jax.eval_shape(linear_layers.Conv1D(5, 4, stride=2, padding=1).init, jax.random.key(0), x)) == \
+    assert _shapes(jax.eval_shape(conv1d.Conv1D(5, 4, stride=2, padding=1).init, jax.random.key(0), x)) == \
         _shapes(jax.eval_shape(nn.Conv(5, (4,), (2,), [(1, 1)]).init, jax.random.key(0), x))
 
 
@@ -59,7 +52,7 @@ def test_conv1d_matches_the_definition_and_flax_conv(kernel, stride, padding, di
     w = rng.normal(size=(kernel, 6, 5)).astype(np.float32)
     b = rng.normal(size=5).astype(np.float32)
     variables = {"params": {"kernel": w, "bias": b}}
-    ours = linear_layers.Conv1D(5, kernel, stride=stride, padding=padding, dilation=dilation)
+    ours = conv1d.Conv1D(5, kernel, stride=stride, padding=padding, dilation=dilation)
     flax_s = nn.Conv(5, (kernel,), (stride,), [(padding, padding)], kernel_dilation=(dilation,))
     expected = _conv_formula(x.astype(np.float64), w.astype(np.float64), b, stride, padding, dilation)
     assert ours.apply(variables, x).shape == expected.shape
@@ -79,8 +72,8 @@ def test_check_grads_in_float64():
     with jax.enable_x64(True):
         rng = np.random.default_rng(1)
         x, w = rng.normal(size=(6, 5)), rng.normal(size=(5, 3))
-        check_grads(linear_layers.matmul, (x, w), order=1, modes=["rev"], atol=1e-7, rtol=1e-7)
-        layer = linear_layers.Conv1D(3, 3, padding=2, dilation=2)
+        check_grads(conv1d.matmul, (x, w), order=1, modes=["rev"], atol=1e-7, rtol=1e-7)
+        layer = conv1d.Conv1D(3, 3, padding=2, dilation=2)
         variables = {"params": {"kernel": rng.normal(size=(3, 4, 3)), "bias": rng.normal(size=3)}}
         check_grads(lambda v, x: layer.apply(v, x), (variables, rng.normal(size=(2, 7, 4))), order=1, modes=["rev"],
                     atol=1e-7, rtol=1e-7)
