@@ -51,6 +51,9 @@ def pytest_addoption(parser):
 
 def pytest_configure(config):
     if config.getoption("--every-module-called"):
+        if config.getoption("numprocesses", None):
+            raise pytest.UsageError("--every-module-called: run it without -n (each pytest-xdist worker sees only "
+                                    "its share of the tests, so no one process could tell)")
         hook = CalledModules()
         config.stash[_HOOK] = hook
         sys.setprofile(hook)
