@@ -320,8 +320,25 @@ def _add_view(parser):
                              "(the ground plane from above)")
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """argparse's help, wrapped only between words: a long path in a help line (a $T2MJAX_BUNDLE folder) stays
+    whole, where textwrap's default would cut it at a hyphen or mid-word."""
+
+    def _split_lines(self, text, width):
+        import textwrap
+
+        return textwrap.wrap(" ".join(text.split()), width, break_long_words=False, break_on_hyphens=False)
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser with HelpFormatter; its sub-commands' parsers are Parsers too."""
+
+    def __init__(self, *args, formatter_class=HelpFormatter, **kwargs):
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+
 def build_parser():
-    parser = argparse.ArgumentParser(prog="t2mjax", description="Path-controllable text-to-motion in JAX.")
+    parser = Parser(prog="t2mjax", description="Path-controllable text-to-motion in JAX.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     convert = commands.add_parser("convert", help="build a bundle from the published PyTorch files",

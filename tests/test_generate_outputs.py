@@ -98,7 +98,7 @@ def test_a_waypoint_at_negative_x_in_the_space_form(tiny_bundle, tmp_path, capsy
     np.testing.assert_allclose(np.load(tmp_path / "b.npz")["waypoints"], [[0, -5, 0], [63, -4.5, 1]])
 
 
-def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle):
+def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle, tmp_path):
     from t2mjax.persistence import default_model
 
     monkeypatch.delenv(cli.BUNDLE_ENV, raising=False)
@@ -106,10 +106,14 @@ def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle
     _, out, _ = run(["generate", "--help"], capsys)
     flat = " ".join(out.split())  # argparse wraps the help
     assert f"max_frames ({frames} for t2mjax-small)" in flat and f"max_waypoints ({waypoints} for t2mjax-small)" in flat
-    monkeypatch.setenv(cli.BUNDLE_ENV, tiny_bundle["bundle"])
+    # A bundle path longer than a help line, with hyphens: it must stay whole (textwrap would cut it).
+    long_path = tmp_path / ("a-bundle-folder-whose-name-is-longer-than-one-help-line-" * 2) / "bundle"
+    long_path.parent.mkdir()
+    long_path.symlink_to(tiny_bundle["bundle"])
+    monkeypatch.setenv(cli.BUNDLE_ENV, str(long_path))
     frames, _ = default_model.limits(tiny_bundle["bundle"])
     _, out, _ = run(["generate", "--help"], capsys)
-    assert f"max_frames ({frames} for ${cli.BUNDLE_ENV} {tiny_bundle['bundle']})" in " ".join(out.split())
+    assert f"max_frames ({frames} for ${cli.BUNDLE_ENV} {long_path})" in " ".join(out.split())
 
 
 def test_frames_beyond_the_bundles_limit_are_refused_before_loading(tiny_bundle, tmp_path, capsys, no_engine):
