@@ -56,6 +56,6 @@ class Conv1D(nn.Module):
             return jnp.zeros((batch, 0, self.features), dtype)
         taps = [padded_BTC[:, j * self.dilation: j * self.dilation + self.stride * (out_frames - 1) + 1: self.stride]
                 for j in range(k)]
-        columns_BTX = jnp.concatenate(taps, axis=-1) if k > 1 else taps[0]  # tap j's channels at j * C .. j * C + C
+        columns_BTX = jnp.concatenate(taps, axis=-1)  # tap j's channels at j * C .. j * C + C
         y = matmul(columns_BTX.reshape(-1, k * channels), kernel_KCF.reshape(k * channels, self.features).astype(dtype))
         return y.reshape(batch, out_frames, self.features) + bias_F.astype(dtype)
