@@ -52,7 +52,7 @@ class Conv1D(nn.Module):
         dtype = jnp.result_type(x_BTC, kernel_KCF)
         padded_BTC = jnp.pad(x_BTC.astype(dtype), ((0, 0), (self.padding, self.padding), (0, 0)))
         out_frames = (frames + 2 * self.padding - self.dilation * (k - 1) - 1) // self.stride + 1
-        if out_frames < 1:  # too few frames for one window: an empty output, as torch and lax.conv give
+        if out_frames < 1:  # too few frames for one window: an empty output, as nn.Conv gives (torch raises)
             return jnp.zeros((batch, 0, self.features), dtype)
         taps = [padded_BTC[:, j * self.dilation: j * self.dilation + self.stride * (out_frames - 1) + 1: self.stride]
                 for j in range(k)]
