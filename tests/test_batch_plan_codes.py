@@ -1,9 +1,11 @@
 """runtime/batch_processes: the plan process 0 broadcasts, as codes and back; what every process must agree on."""
 
+import pathlib
+
 import numpy as np
 
 from t2mjax.geometry import constraints
-from t2mjax.runtime import batch_processes
+from t2mjax.runtime import batch_processes, outputs
 
 
 def _jobs(count):
@@ -25,14 +27,17 @@ def test_a_plan_survives_its_codes():
 
 def test_the_run_digest_changes_with_every_job_and_option():
     jobs = _jobs(3)
-    base = dict(bundle="b" * 64, batch_size=8, mp4=False, bvh=False, force=False, cleanup=True)
-    digest = batch_processes.run_digest(jobs, **base)
-    assert digest.dtype == np.int32 and np.array_equal(digest, batch_processes.run_digest(_jobs(3), **base))
-    changed = [batch_processes.run_digest(jobs[:2], **base),
-               batch_processes.run_digest([dict(jobs[0], seed=9)] + jobs[1:], **base),
-               batch_processes.run_digest(jobs, **dict(base, bundle="c" * 64)),
-               batch_processes.run_digest(jobs, **dict(base, batch_size=4)),
-               batch_processes.run_digest(jobs, **dict(base, mp4=True)),
-               batch_processes.run_digest(jobs, **dict(base, cleanup=False)),
-               batch_processes.run_digest(jobs, **base, view="top")]
+    base = dict(out_dir=pathlib.Path("out"), bundle="b" * 64, batch_size=8, mp4=False, bvh=False, force=False,
+                cleanup=True)
+
+    def digest_of(job_list, **changes):
+        return batch_processes.run_digest(job_list, outputs.BatchSettings(**dict(base, **changes)))
+
+    digest = digest_of(jobs)
+    assert digest.dtype == np.int32 and np.array_equal(digest, digest_of(_jobs(3)))
+    changed = [digest_of(jobs[:2]), digest_of([dict(jobs[0], seed=9)] + jobs[1:]), digest_of(jobs, bundle="c" * 64),
+               digest_of(jobs, batch_size=4), digest_of(jobs, mp4=True), digest_of(jobs, cleanup=False),
+               digest_of(jobs, view="top")]
     assert all(not np.array_equal(digest, other) for other in changed)
+    # Only the progress bar may differ between the processes of one batch.
+    assert np.array_equal(digest, digest_of(jobs, progress=False))

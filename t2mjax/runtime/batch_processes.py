@@ -82,11 +82,12 @@ def exiting_on_error(function):
     return run
 
 
-def run_digest(jobs, bundle, batch_size, mp4, bvh, force, cleanup, view="side"):
-    """What every process of one batch must agree on: the jobs (by fingerprint), the bundle and the options."""
-    spec = {"jobs": [[job["name"], outputs.job_fingerprint(job, bundle, cleanup)] for job in jobs],
-            "batch_size": batch_size, "mp4": bool(mp4), "bvh": bool(bvh), "force": bool(force),
-            "view": view}
+def run_digest(jobs, settings):
+    """What every process of one batch must agree on: the jobs (by fingerprint, which holds the bundle and the
+    cleanup option) and the options that shape the outputs (outputs.BatchSettings; not the progress bar)."""
+    spec = {"jobs": [[job["name"], settings.fingerprint(job)] for job in jobs],
+            "batch_size": settings.batch_size, "mp4": settings.mp4, "bvh": settings.bvh, "force": settings.force,
+            "view": settings.view}
     return np.frombuffer(hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).digest(), np.int32)
 
 
@@ -135,12 +136,11 @@ def check_everyone(flag, failure):
         raise ValueError(failure(refusing))
 
 
-def run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, force, cleanup, report, progress,
-              view="side"):
+def run_share(share, bundle_dir, jobs, settings, report):
     """outputs.generate_batch_to_files on one process of several: this process's share of the jobs; returns the
     report of the whole batch (the same on every process)."""
-    digests = exchange(multihost_utils.process_allgather, run_digest(jobs, bundle, batch_size, mp4, bvh, force,
-                                                                      cleanup, view))
+    out_dir = settings.out_dir
+    digests = exchange(multihost_utils.process_allgather, run_digest(jobs, settings))
     check_everyone(np.array_equal(digests[share.index], digests[0]),
                    lambda indices: f"processes {indices} were given other jobs, another bundle or other options than "
                                    f"process 0; every process of a batch runs the same command on the same files")
@@ -153,7 +153,7 @@ def run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, fo
             try:
                 held.enter_context(staged_files.output_locks({"--out": lock_target}))
                 outputs.report_stale_staging(out_dir)
-                plan = outputs.plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
+                plan = outputs.plan_batch(jobs, settings)
             except FileExistsError as error:  # another batch holds the folder
                 refusal, codes = error, np.full(len(jobs) + 1, REFUSED, np.int32)
             else:
@@ -170,8 +170,7 @@ def run_share(share, bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, fo
                                        f"there; --out must be one folder that every process shares")
         to_generate, to_render = decode_plan(jobs, codes)
         if to_generate or to_render:
-            outputs.run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force,
-                             cleanup, report, progress, view, share)
+            outputs.run_jobs(bundle_dir, settings, to_generate, to_render, report, share)
         print(f"t2mjax batch, process {share.index} of {share.count}: {len(report.done)} done, "
               f"{len(report.failed)} failed", file=sys.stderr)
         return gather_reports(report)

@@ -234,22 +234,40 @@ def bundle_fingerprint(bundle_dir):
     return file_hash(os.path.join(bundle_dir, "manifest.json"))
 
 
+@dataclasses.dataclass(frozen=True)
+class BatchSettings:
+    """How one `t2mjax batch` run writes: its folder, the bundle's fingerprint and the command's options."""
+
+    out_dir: pathlib.Path
+    bundle: str  # bundle_fingerprint of the bundle the jobs run on
+    batch_size: int = DEFAULT_BATCH_SIZE
+    mp4: bool = False
+    bvh: bool = False
+    force: bool = False
+    cleanup: bool = True
+    view: str = "side"
+    progress: bool = True
+
+    def outputs(self, job):
+        """{"npz": path, and "mp4" / "bvh" when asked for} of a job."""
+        base = pathlib.Path(self.out_dir) / job["name"]
+        outputs = {"npz": base.with_suffix(CLIP_SUFFIX)}
+        if self.mp4:
+            outputs["mp4"] = base.with_suffix(".mp4")
+        if self.bvh:
+            outputs["bvh"] = base.with_suffix(".bvh")
+        return outputs
+
+    def fingerprint(self, job):
+        return job_fingerprint(job, self.bundle, self.cleanup)
+
+
 def job_fingerprint(job, bundle, cleanup=True):
     """What makes a job's clip: its caption, waypoints, frames, seed, the bundle and the cleanup option."""
     waypoints = [[item.frame, *item.value] for item in job["waypoints"]]
     spec = json.dumps({"caption": job["caption"], "waypoints": waypoints, "frames": job["frames"],
                        "seed": job["seed"], "bundle": bundle, "cleanup": bool(cleanup)}, sort_keys=True)
     return hashlib.sha256(spec.encode()).hexdigest()
-
-
-def _job_outputs(out_dir, job, mp4, bvh):
-    base = pathlib.Path(out_dir) / job["name"]
-    outputs = {"npz": base.with_suffix(CLIP_SUFFIX)}
-    if mp4:
-        outputs["mp4"] = base.with_suffix(".mp4")
-    if bvh:
-        outputs["bvh"] = base.with_suffix(".bvh")
-    return outputs
 
 
 def _recorded_job(npz_path):
@@ -274,13 +292,13 @@ def _mp4_is_whole(outputs):
     return True
 
 
-def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup=True):
-    """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in out_dir."""
+def plan_batch(jobs, settings):
+    """Sort the jobs into (to_generate, to_render, complete, failed) by the files already in settings.out_dir."""
     generate, render, complete, failed = [], [], [], []
     for job in jobs:
-        outputs = _job_outputs(out_dir, job, mp4, bvh)
-        fingerprint = job_fingerprint(job, bundle, cleanup)
-        if force or not outputs["npz"].exists():
+        outputs = settings.outputs(job)
+        fingerprint = settings.fingerprint(job)
+        if settings.force or not outputs["npz"].exists():
             generate.append(job)
         elif _recorded_job(outputs["npz"]) != fingerprint:
             failed.append((job["name"], f"{outputs['npz']} exists but was not made by this job with this bundle "
@@ -293,21 +311,19 @@ def plan_batch(jobs, out_dir, bundle, mp4=False, bvh=False, force=False, cleanup
     return generate, render, complete, failed
 
 
-def _write_job(job, result, out_dir, fps, bundle, mp4, bvh, cleanup, force=False, view="side"):
+def _write_job(job, result, settings, fps):
+    save_clip(settings.outputs(job)["npz"], result, seed=job["seed"], fps=fps, job=settings.fingerprint(job),
+              replace=settings.force)
+    _render_job(job, settings, fps, result.features, result.joints)
+
+
+def _render_job(job, settings, fps, features=None, joints=None):
     from t2mjax.files import render
 
-    outputs = _job_outputs(out_dir, job, mp4, bvh)
-    save_clip(outputs["npz"], result, seed=job["seed"], fps=fps, job=job_fingerprint(job, bundle, cleanup),
-              replace=force)
-    _render_job(job, outputs, fps, result.features, result.joints, render, force, view)
-
-
-def _render_job(job, outputs, fps, features=None, joints=None, render=None, force=False, view="side"):
-    if render is None:
-        from t2mjax.files import render
+    outputs, force = settings.outputs(job), settings.force
     if "mp4" in outputs and (force or not outputs["mp4"].exists() or not _mp4_is_whole(outputs)):
         # A broken mp4 under the final name (left by an older version) is replaced: it holds nothing to keep.
-        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]), view=view,
+        render.render_clip_file(outputs["npz"], mp4=str(outputs["mp4"]), view=settings.view,
                                 replace=force or outputs["mp4"].exists())
     if "bvh" in outputs and (force or not outputs["bvh"].exists()):
         if features is None:
@@ -333,21 +349,20 @@ def generate_batch_to_files(bundle_dir, jobs, out_dir, batch_size=None, mp4=Fals
     out_dir = pathlib.Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise ValueError(f"--out {out_dir}: is a file; give a directory")
-    bundle = bundle_fingerprint(bundle_dir)
+    settings = BatchSettings(out_dir, bundle_fingerprint(bundle_dir), batch_size, mp4=bool(mp4), bvh=bool(bvh),
+                             force=bool(force), cleanup=bool(cleanup), view=view, progress=bool(progress))
     out_dir.mkdir(parents=True, exist_ok=True)
     if share is not None and share.count > 1:
-        return share.run(bundle_dir, jobs, out_dir, bundle, batch_size, mp4, bvh, force, cleanup, report, progress,
-                         view)
+        return share.run(bundle_dir, jobs, settings, report)
     # One batch per folder at a time: a second one is refused while this one runs, and the plan is made under
     # the lock, so it sees every file the batch before it finished.
     with staged_files.output_locks({"--out": out_dir / BATCH_LOCK_NAME}):
         report_stale_staging(out_dir)
-        to_generate, to_render, complete, failed = plan_batch(jobs, out_dir, bundle, mp4, bvh, force, cleanup)
+        to_generate, to_render, complete, failed = plan_batch(jobs, settings)
         report.skipped += [job["name"] for job in complete]
         report.failed += failed
         if to_generate or to_render:
-            run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup,
-                     report, progress, view)
+            run_jobs(bundle_dir, settings, to_generate, to_render, report)
     return report
 
 
@@ -359,8 +374,7 @@ def report_stale_staging(out_dir):
               f"{', '.join(removed[:3])}{' ...' if len(removed) > 3 else ''}", file=sys.stderr)
 
 
-def run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp4, bvh, force, cleanup, report,
-             progress, view="side", share=None):
+def run_jobs(bundle_dir, settings, to_generate, to_render, report, share=None):
     """Generate and render the planned jobs into report; with a share (batch_processes.ProcessShare), only its
     renders and its chunks, the chunks being those of a one-process run of the same plan."""
     from tqdm import tqdm
@@ -383,31 +397,32 @@ def run_jobs(bundle_dir, out_dir, bundle, to_generate, to_render, batch_size, mp
         bucket = (buckets.frame_bucket(job["frames"], engine.max_frames),
                   buckets.waypoint_bucket(max(1, len(job["waypoints"])), engine.max_waypoints))
         groups.setdefault(bucket, []).append(job)
-    chunks = [members[start:start + batch_size] for members in groups.values()
-              for start in range(0, len(members), batch_size)][index::count]
+    size = settings.batch_size
+    chunks = [members[start:start + size] for members in groups.values()
+              for start in range(0, len(members), size)][index::count]
     try:
         for job in to_render[index::count]:
             try:
-                _render_job(job, _job_outputs(out_dir, job, mp4, bvh), engine.fps, view=view)
+                _render_job(job, settings, engine.fps)
             except (ValueError, OSError) as error:
                 report.failed.append((job["name"], str(error)))
                 continue
             report.done.append(job["name"])
         description = "t2mjax batch" + (f" (process {index} of {count})" if count > 1 else "")
-        with tqdm(total=sum(map(len, chunks)), unit="clip", desc=description, disable=not progress) as bar:
+        with tqdm(total=sum(map(len, chunks)), unit="clip", desc=description, disable=not settings.progress) as bar:
             for chunk in chunks:
-                _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force, view)
+                _run_chunk(engine, chunk, settings, report)
                 bar.update(len(chunk))
     except KeyboardInterrupt:
         report.interrupted = True
 
 
-def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force=False, view="side"):
+def _run_chunk(engine, chunk, settings, report):
     """One jitted call for the chunk; if it fails, each job alone (same padded size), so the failure is named."""
     def generate(jobs):
         return engine.generate([j["caption"] for j in jobs], [j["waypoints"] for j in jobs],
                                [j["frames"] for j in jobs], [jax.random.PRNGKey(j["seed"]) for j in jobs],
-                               min_batch=batch_size, cleanup=cleanup)
+                               min_batch=settings.batch_size, cleanup=settings.cleanup)
 
     try:
         pairs = list(zip(chunk, generate(chunk)))
@@ -416,12 +431,12 @@ def _run_chunk(engine, chunk, batch_size, out_dir, bundle, mp4, bvh, report, cle
             report.failed.append((chunk[0]["name"], str(error)))
             return
         for job in chunk:
-            _run_chunk(engine, [job], batch_size, out_dir, bundle, mp4, bvh, report, cleanup, force, view)
+            _run_chunk(engine, [job], settings, report)
         return
     for job, result in pairs:
         result = with_model_note(result, engine)
         try:
-            _write_job(job, result, out_dir, engine.fps, bundle, mp4, bvh, cleanup, force, view)
+            _write_job(job, result, settings, engine.fps)
         except (ValueError, OSError) as error:
             report.failed.append((job["name"], str(error)))
             continue
