@@ -12,6 +12,7 @@ import pathlib
 import sys
 
 from t2mjax.core import argtypes
+from t2mjax.persistence import default_model  # json and paths only, no numpy or jax
 
 HUB_REPO_ID = "mpilligua/car-t2m-decoupled-v18"
 # What the published repository holds (model card, "Checkpoints"); CLIP is not in it.
@@ -276,16 +277,12 @@ def run_demo(args):
 # ---------------------------------------------------------------- parser
 
 def _bundle_or_default(bundle, model=None):
-    from t2mjax.persistence import default_model  # no numpy or jax: finding a path only
-
     return default_model.resolve(None if model else bundle, model=model)  # --model beats $T2MJAX_BUNDLE
 
 
 def _default_limits():
     """(" (N for BUNDLE)", ...) of the bundle a command without --bundle runs on, for --help; blanks when
-    there is none to read (the limits are the loaded bundle's: t2mjax-small's are not the converted model's)."""
-    from t2mjax.persistence import default_model  # json only
-
+    there is none to read (the limits are the loaded bundle's: the default model's are not a converted model's)."""
     try:
         bundle = default_model.resolve(None)
         frames, waypoints = default_model.limits(bundle)
@@ -296,8 +293,6 @@ def _default_limits():
 
 
 def _add_model(parser):
-    from t2mjax.persistence import default_model  # json only
-
     parser.add_argument("--model", choices=default_model.names(), default=None,
                         help=f"a packaged model by name instead of the default {default_model.DEFAULT}; weights' "
                              f"licences: " + ", ".join(f"{m.name} {m.licence}" for m in default_model.PACKAGED.values())
@@ -309,7 +304,7 @@ def _add_bundle(parser):
     _add_model(parser)
     parser.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
                         help=f"bundle directory (`t2mjax convert`, `t2mjax bundle`; default: ${BUNDLE_ENV}, else the "
-                             f"packaged default model t2mjax-small)")
+                             f"packaged default model {default_model.NAME})")
 
 
 def _add_view(parser):
@@ -458,7 +453,7 @@ def build_parser():
     demo_model = demo.add_mutually_exclusive_group()
     _add_model(demo_model)
     demo_model.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
-                      help=f"bundle directory (default: ${BUNDLE_ENV}, else the packaged default model t2mjax-small)")
+                      help=f"bundle directory (default: ${BUNDLE_ENV}, else the packaged default model {default_model.NAME})")
     demo.add_argument("--synthetic", action="store_true",
                       help="run on the tiny synthetic bundle of random weights instead (meaningless motion)")
     demo.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")

@@ -105,7 +105,8 @@ def test_help_states_the_default_bundles_limits(capsys, monkeypatch, tiny_bundle
     frames, waypoints = default_model.limits(default_model.default_dir())
     _, out, _ = run(["generate", "--help"], capsys)
     flat = " ".join(out.split())  # argparse wraps the help
-    assert f"max_frames ({frames} for t2mjax-small)" in flat and f"max_waypoints ({waypoints} for t2mjax-small)" in flat
+    name = default_model.NAME
+    assert f"max_frames ({frames} for {name})" in flat and f"max_waypoints ({waypoints} for {name})" in flat
     # A bundle path longer than a help line, with hyphens: it must stay whole (textwrap would cut it).
     long_path = tmp_path / ("a-bundle-folder-whose-name-is-longer-than-one-help-line-" * 2) / "bundle"
     long_path.parent.mkdir()

@@ -169,9 +169,9 @@ def add_eval_commands(subparsers):
                        help="a packaged model for the engine system instead of the default (README: models and "
                             "licences)")
     model.add_argument("--bundle", type=argtypes.existing_dir,
-                        help="a bundle: the engine system's model set (default: $T2MJAX_BUNDLE, else t2mjax-small), "
-                             "and the CLIP text tower for a controller "
-                             "trained on CLIP caption features")
+                        help=f"a bundle: the engine system's model set (default: $T2MJAX_BUNDLE, else "
+                             f"{default_model.NAME}), and the text encoder (CLIP or MiniLM) for a controller trained "
+                             f"on its caption features")
     parser.add_argument("--modes", type=_name_list(MODE_NAMES, "mode"), default=list(MODE_NAMES),
                         help=f"comma-separated, from {','.join(MODE_NAMES)}, or all (default all)")
     parser.add_argument("--seeds", type=argtypes.positive_int, default=4,

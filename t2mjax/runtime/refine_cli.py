@@ -4,8 +4,9 @@ import argparse
 import os
 
 from t2mjax.core import argtypes
+from t2mjax.persistence import default_model  # json and paths only: the parser still loads no jax
 
-BUNDLE_ENV = "T2MJAX_BUNDLE"
+BUNDLE_ENV = default_model.BUNDLE_ENV
 DEFAULT_STEPS = 100  # t2mjax.runtime.refine.DEFAULT_STEPS (not imported: the parser loads no jax)
 
 
@@ -39,7 +40,7 @@ def add_refine_command(subparsers):
     refine.add_argument("--out", required=True, type=argtypes.suffix(".npz"), help="output clip .npz")
     refine.add_argument("--bundle", type=argtypes.existing_dir, default=os.environ.get(BUNDLE_ENV),
                         help=f"the bundle the clip was generated with (its body decoder; default: ${BUNDLE_ENV}, "
-                             f"else the packaged default model t2mjax-small)")
+                             f"else the packaged default model {default_model.NAME})")
     refine.add_argument("--steps", type=_steps, default=DEFAULT_STEPS, help=f"Adam steps (default {DEFAULT_STEPS})")
     refine.add_argument("--weight", type=_weight, action="append", default=[], metavar="NAME=WEIGHT",
                         help="override an objective's weight (repeatable), e.g. foot_skate=5; names: waypoint_error, "
@@ -51,7 +52,6 @@ def add_refine_command(subparsers):
 
 
 def run_refine(args):
-    from t2mjax.persistence import default_model
     from t2mjax.runtime.outputs import refine_to_file
 
     refine_to_file(default_model.resolve(args.bundle), args.clip, args.out, args.steps, weights=dict(args.weight),
