@@ -278,14 +278,16 @@ def initial_state(cfg, waypoints_BK3, mask_BK, start_B2=None, start_heading_B=No
     zero_target = jnp.take_along_axis(waypoints_BK3[..., 1:3], jnp.argmax(at_zero, axis=-1)[:, None, None], 1)[:, 0]
     fallback = jnp.zeros_like(zero_target) if start_B2 is None else jnp.asarray(start_B2, jnp.float32)
     start = jnp.where(has_zero[:, None], zero_target, fallback)
-    if start_heading_B is not None:
-        return start, jnp.asarray(start_heading_B, jnp.float32)
     offset = waypoints_BK3[..., 1:3] - start[:, None, :]
     distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
     usable = mask_BK & (waypoints_BK3[..., 0] > 0) & (distance >= cfg.min_heading_distance)
     target = jnp.take_along_axis(offset, jnp.argmax(usable, axis=-1)[:, None, None], 1)[:, 0]
     target = jnp.where(jnp.any(usable, axis=-1)[:, None], target, jnp.array([1.0, 0.0]))
-    return start, angles.path_angle(target[:, 0], target[:, 1])
+    derived = angles.path_angle(target[:, 0], target[:, 1])
+    if start_heading_B is None:
+        return start, derived
+    given = jnp.asarray(start_heading_B, jnp.float32)
+    return start, jnp.where(jnp.isnan(given), derived, given)
 
 
 def init(key, cfg):
@@ -342,7 +344,8 @@ def rollout(variables, cfg, caption_BC: Float[Array, "B C"], waypoints_BK3: Floa
     """The closed-loop rollout as one lax.scan of num_steps (default cfg.max_frames) steps.
 
     T (may be traced, <= num_steps) is the clip length: frames >= T hold the state at T. start_B2 /
-    start_heading_B (optional) set P[0] and head[0] (a continuation's restart; a frame-0 waypoint wins for P[0]).
+    start_heading_B (optional) set P[0] and head[0] (a continuation's restart; a frame-0 waypoint wins for P[0];
+    a NaN heading in a row keeps the one derived from its waypoints).
     stop (optional, traced, >= T, not batched): frames from `stop` on are not computed at all (P and head hold,
     delta, speed and turn are 0); a frame-dependent lax.cond, so a rollout padded to a frame bucket costs only
     the steps it needs. Waypoint frames must be integers in [0, T - 1], one target per frame (the request layer

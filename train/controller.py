@@ -41,7 +41,8 @@ def initial_state(ccfg, tcfg, seed, total_steps=None):
 def loss_fn(params, batch, ccfg, tcfg):
     """(total loss, {term: value}) of one batch."""
     T = tcfg.window
-    out = ctrl.rollout(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T)
+    out = ctrl.rollout(params, ccfg, batch["caption"], batch["waypoints"], batch["mask"], T, num_steps=T,
+                       start_heading_B=batch.get("start_heading"))
     terms = losses.loss_terms(out, batch, ccfg, tcfg, T)
     if tcfg.body_aware:
         terms.update(body_losses.body_terms(out.P, out.head, out.delta, batch["body"], ccfg.fps, tcfg.moving_speed))

@@ -8,7 +8,9 @@ places anyway) and the rest procedural (train/paths.py, seeded by (seed, step)).
 caption of a training window of their caption class and, when the body-aware terms are on, that window's
 body (train/data.py's BodyPool); a class with no training window keeps its class name as caption and
 borrows a body of any class. MixedBatches is an iterator with get_state / set_state (the grain state and the
-step), so train/loop.py's checkpoints resume it where it was.
+step), so train/loop.py's checkpoints resume it where it was. A share free_share of the real rows ("free")
+keeps only its start waypoint and gets its GT start heading: with nothing to say how fast or where, the
+controller must take both from the caption (an elderly walk is slower than an active one).
 """
 
 import numpy as np
@@ -31,7 +33,8 @@ def real_rows(tcfg):
 
 class MixedBatches:
     """Iterator of host batches {caption [B, C], waypoints [B, K, 3], mask [B, K], path [B, T, 2], facing [B, T],
-    is_real [B]} (+ body [B, T, 369] when tcfg.body_aware)."""
+    is_real [B], free [B], start_heading [B] (NaN: derived from the waypoints)} (+ body [B, T, 369] when
+    tcfg.body_aware)."""
 
     def __init__(self, tcfg, captions, seed, dataset=None, split="train", workers=0):
         self.tcfg, self.captions, self.seed, self.step = tcfg, captions, int(seed), 0
@@ -80,9 +83,14 @@ class MixedBatches:
             captions = captions + [str(text) for text in real["caption"]]
             bodies = bodies + list(np.asarray(real["body"]))
         wps, mask, _ = waypoints.sample_batch(rng, path, tcfg.mode_probabilities, tcfg.window)
+        free = np.zeros(tcfg.batch_size, bool)
+        if self.num_real and tcfg.free_share > 0:  # drawn last, so a run without free rows keeps its batches
+            free[num_procedural:] = rng.random(self.num_real) < tcfg.free_share
+            wps, mask = waypoints.start_only(wps, mask, path, free)
         batch = {"caption": self.captions.batch(captions), "waypoints": wps, "mask": mask,
                  "path": path.astype(np.float32), "facing": facing.astype(np.float32),
-                 "is_real": np.arange(tcfg.batch_size) >= num_procedural}
+                 "is_real": np.arange(tcfg.batch_size) >= num_procedural, "free": free,
+                 "start_heading": np.where(free, waypoints.start_heading(path, facing), np.nan).astype(np.float32)}
         if tcfg.body_aware:
             batch["body"] = np.stack(bodies).astype(np.float32)
         self.step += 1

@@ -38,6 +38,7 @@ class TrainConfig:
     batch_size: int = 32
     window: int = 120  # frames of every training row (procedural paths and real windows alike)
     real_share: float = 0.5  # share of a batch's rows that are real paths (with a dataset)
+    free_share: float = 0.0  # share of the real rows given only their start: the caption alone sets the pace
     mode_probabilities: tuple = (0.25, 0.2, 0.25, 0.15, 0.15)  # waypoints.MODES order
     real_stride: int = 5  # frames between the body windows a procedural row may borrow
     lr: float = 2e-3
@@ -75,8 +76,9 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{field.name}: must be a finite number >= 0, got {value!r}")
         if self.lr <= 0:
             raise ValueError(f"TrainConfig.lr: must be > 0, got {self.lr}")
-        if not 0 <= self.real_share <= 1:
-            raise ValueError(f"TrainConfig.real_share: must be in [0, 1], got {self.real_share}")
+        for name in ("real_share", "free_share"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ValueError(f"TrainConfig.{name}: must be in [0, 1], got {getattr(self, name)}")
         if len(self.mode_probabilities) != len(waypoints.MODES) or sum(self.mode_probabilities) <= 0:
             raise ValueError(f"TrainConfig.mode_probabilities: need {len(waypoints.MODES)} weights >= 0 summing > 0 "
                              f"({waypoints.MODES}), got {self.mode_probabilities}")

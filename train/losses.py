@@ -4,7 +4,8 @@ Axis letters: B batch, T frames (the scan length), K waypoints. Angles are psi =
 
 Terms (SYSTEM.md, "Controller"), each weighted by TrainConfig:
 - path: mean distance to the GT path, over frames up to the last waypoint's frame (after it the GT goes on
-  somewhere the waypoints do not say);
+  somewhere the waypoints do not say); a free row (only its start given, train/controller_batches.py) follows
+  the GT path to the window's end and has no arrival;
 - waypoint: mean distance at the waypoint frames (frame 0 excluded: the rollout starts there);
 - smooth: angular jerk of the facing head + delta (third difference; squared, in units of 0.01 rad);
 - arrive: arrive-radius gating of the last waypoint. After its frame the rollout should stay within
@@ -61,6 +62,8 @@ def loss_terms(out, batch, ccfg, tcfg, T):
     frames = jnp.arange(P.shape[1])[None, :]
     in_clip = frames < T
     last, previous, last_target = _last_two_frames(waypoints, mask)
+    free = batch.get("free", jnp.zeros(P.shape[0], bool))
+    last = jnp.where(free, T - 1, last)
     after = frames > last[:, None]
     followed = in_clip & ~after
     travel_gt, moving = gt_travel(path, ccfg.fps, tcfg.moving_speed)
@@ -74,7 +77,8 @@ def loss_terms(out, batch, ccfg, tcfg, T):
     distance_last = safe_norm(P - last_target[:, None, :])
     excess = jax.nn.relu(distance_last - tcfg.arrive_radius) / tcfg.arrive_radius
     hold = excess + (speed / ccfg.speed_scale) ** 2
-    inside = jax.lax.stop_gradient(distance_last < tcfg.arrive_radius) & (frames >= previous[:, None]) & in_clip
+    inside = (jax.lax.stop_gradient(distance_last < tcfg.arrive_radius) & (frames >= previous[:, None]) & in_clip
+              & ~free[:, None])
     turn_units = turn / ccfg.max_turn_rate
     terms["arrive"] = masked_mean(hold, after & in_clip) + masked_mean(turn_units ** 2, inside)
     terms["travel"] = (masked_mean(_huber(angles.wrap_angle(head - travel_gt), HUBER_ANGLE), moving & followed)

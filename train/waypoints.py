@@ -22,6 +22,29 @@ def waypoints_from_path(path_T2, frames, max_waypoints):
     return waypoints, mask
 
 
+FREE_LOOKAHEAD_M = 0.2  # a free row's start heading points at the first GT point this far from its start
+
+
+def start_heading(path_BT2, facing_BT):
+    """[B] psi at each GT path's start: towards its first point at least FREE_LOOKAHEAD_M away, or the GT facing
+    at frame 0 for a path that never gets that far (a body standing in place)."""
+    offsets = path_BT2 - path_BT2[:, :1]
+    far = np.linalg.norm(offsets, axis=-1) >= FREE_LOOKAHEAD_M
+    index = far.argmax(axis=1)
+    target = offsets[np.arange(len(index)), index]
+    return np.where(far.any(axis=1), np.arctan2(target[:, 1], target[:, 0]), facing_BT[:, 0]).astype(np.float32)
+
+
+def start_only(waypoints_BK3, mask_BK, path_BT2, rows_B):
+    """The waypoints with the rows `rows_B` (bool [B]) cut to one: their path's start at frame 0."""
+    waypoints, mask = waypoints_BK3.copy(), mask_BK.copy()
+    waypoints[rows_B] = 0.0
+    mask[rows_B] = False
+    waypoints[rows_B, 0, 1:] = path_BT2[rows_B, 0]
+    mask[rows_B, 0] = True
+    return waypoints, mask
+
+
 def sample_batch(rng, paths_BT2, mode_probabilities, max_waypoints, T=None):
     """Waypoints [B, K, 3], mask [B, K], and the mode index [B] of each clip (modes drawn per clip)."""
     T = paths_BT2.shape[1] if T is None else T
