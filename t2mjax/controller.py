@@ -55,6 +55,9 @@ class ControllerConfig(DictConfig):
     pursuit_radius: float = 0.08  # m: lookahead distance; the prior turn fades out inside it
     pursuit_skip_frames: int = 3  # near waypoints due within this many frames are looked past
     max_path_speed: float = 3.5  # m/s: the fastest path the controller was trained on (faster requests get a warning)
+    # With no waypoint after frame 0 the prior's speed is neutral (pre-activation 0) instead of standing, so that a
+    # controller trained with free rows (train --free-share) sets the pace from the caption alone.
+    free_pace: bool = False
 
     def __post_init__(self):
         for name in ("caption_dim", "hidden_dim", "caption_embed_dim", "state_embed_dim", "next_embed_dim",
@@ -63,8 +66,9 @@ class ControllerConfig(DictConfig):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"ControllerConfig.{name}: must be an integer >= 1, got {value!r}")
-        if not isinstance(self.pursuit_prior, bool):
-            raise ValueError(f"ControllerConfig.pursuit_prior: must be a bool, got {self.pursuit_prior!r}")
+        for name in ("pursuit_prior", "free_pace"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"ControllerConfig.{name}: must be a bool, got {getattr(self, name)!r}")
         if self.max_frames > MAX_FRAMES:
             raise ValueError(f"ControllerConfig.max_frames: at most {MAX_FRAMES} (the longest clip the system is built "
                              f"for), got {self.max_frames}")
@@ -200,6 +204,9 @@ class Controller(nn.Module):
         h_new = self.gru(gates, h_BH)
         out = self.head_out(jnp.tanh(self.head_hidden(h_new)))
         prior_speed, prior_turn = pursuit_prior(cfg, relative_BKF, open_BK)
+        if cfg.free_pace:  # a free rollout: the GRU's o0 alone sets the speed (softplus(0) * speed_scale to start)
+            free_B = ~jnp.any(mask_BK & (waypoints_BK3[..., 0] > 0), axis=-1)
+            prior_speed = jnp.where(free_B, 0.0, prior_speed)
         speed = cfg.speed_scale * jax.nn.softplus(out[:, 0] + prior_speed)
         turn = cfg.max_turn_rate * jnp.tanh(out[:, 1] + prior_turn)
         delta = angles.wrap_angle(out[:, 2])

@@ -1,6 +1,8 @@
 """Free rows of the controller's training (only the start given, so the caption sets the pace), and the rollout's
 per-row start heading: a NaN keeps the heading its waypoints give."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -93,3 +95,29 @@ def test_free_rows_are_real_rows_with_their_start_and_heading(tmp_path):
     np.testing.assert_allclose(free["start_heading"][free["free"]],
                                waypoints.start_heading(free["path"], free["facing"])[free["free"]])
     assert np.isnan(free["start_heading"][~free["free"]]).all()
+
+
+def test_free_pace_makes_the_prior_neutral_only_when_no_waypoint_follows_the_start():
+    standing, free = TINY, dataclasses.replace(TINY, free_pace=True)
+    params = ctrl.init(jax.random.PRNGKey(1), standing)
+    caption = jnp.zeros((2, TINY.caption_dim))
+    wps = jnp.array([[[0, 0, 0], [0, 0, 0]], [[0, 0, 0], [20, 0.5, 0.5]]], jnp.float32)
+    mask = jnp.array([[True, False], [True, True]])
+    stands = ctrl.rollout(params, standing, caption, wps, mask, 30, num_steps=30)
+    paces = ctrl.rollout(params, free, caption, wps, mask, 30, num_steps=30)
+    np.testing.assert_allclose(paces.P[1], stands.P[1], atol=1e-6)  # a waypoint to pursue: the same rollout
+    assert float(jnp.sum(stands.speed[0])) < 0.05  # the standing prior: about 1e-3 speed_scale a frame
+    # softplus(o0) * speed_scale a frame: o0 alone sets it, here the untrained head's.
+    np.testing.assert_allclose(paces.speed[0], TINY.speed_scale * jax.nn.softplus(
+        _head_out(params, free, caption, wps, mask)), rtol=1e-5)
+
+
+def _head_out(params, cfg, caption, wps, mask):
+    """o0 of each frame of row 0, recomputed from the rollout's own step with a zero speed prior."""
+    def no_prior(cfg_, relative, open_):
+        return jnp.zeros(open_.shape[:1]), jnp.zeros(open_.shape[:1])
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(ctrl, "pursuit_prior", no_prior)
+        plain = ctrl.rollout(params, dataclasses.replace(cfg, free_pace=False), caption, wps, mask, 30, num_steps=30)
+    return jnp.log(jnp.expm1(plain.speed[0] / cfg.speed_scale))

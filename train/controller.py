@@ -150,7 +150,9 @@ def _parse(argv):
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if f.type in (int, float)}
     tcfg = TrainConfig(**values)
     caption_dim = args.caption_dim or controller_captions.feature_width(kind, args.bundle)
-    ccfg = controller_config(args.size, caption_dim, pursuit_prior=not args.no_prior, max_frames=300)
+    # Free rows need a prior that does not stand when no waypoint is left to pursue (ControllerConfig.free_pace).
+    ccfg = controller_config(args.size, caption_dim, pursuit_prior=not args.no_prior, max_frames=300,
+                             free_pace=tcfg.free_share > 0)
     return args, kind, ccfg, tcfg
 
 

@@ -22,15 +22,15 @@ SIZES = {
 BODY_TERMS = ("warp_rate", "body_skate", "facing_gap")
 
 
-def controller_config(size, caption_dim, pursuit_prior=True, max_frames=300):
+def controller_config(size, caption_dim, pursuit_prior=True, max_frames=300, free_pace=False):
     """The ControllerConfig of a size preset with the caption width of the run's features."""
     if size not in SIZES:
         raise ValueError(f"size: {size!r} is not one of {list(SIZES)}")
     if size == "tiny":
         return tiny_controller(caption_dim=caption_dim, pursuit_prior=pursuit_prior, max_frames=max_frames,
-                               max_waypoints=max_frames)
+                               max_waypoints=max_frames, free_pace=free_pace)
     return ctrl.ControllerConfig(caption_dim=caption_dim, pursuit_prior=pursuit_prior, max_frames=max_frames,
-                                 **SIZES[size])
+                                 free_pace=free_pace, **SIZES[size])
 
 
 @dataclasses.dataclass(frozen=True)
