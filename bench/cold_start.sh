@@ -13,7 +13,7 @@ for run in $(seq 1 "$RUNS"); do
         --exclude='*.egg-info' --exclude=__pycache__ --exclude=./.git --exclude=./bundles . | tar -x -C "$FRESH"
     cd "$FRESH"
     start=$(date +%s.%N)
-    env -u T2MJAX_BUNDLE "$REPO/.venv/bin/python" -m t2mjax generate --caption "a person walks forward" \
+    env -u T2MJAX_BUNDLE "$REPO/.venv/bin/python" -m t2mjax generate --caption "a person strolls along a winding path" \
         --waypoints "0,0,0;100,1.5,4;199,0,8" --frames 200 --out out/clip.npz --mp4 out/clip.mp4 > run.log 2>&1
     end=$(date +%s.%N)
     grep -q "$FRESH/t2mjax" <(env -u T2MJAX_BUNDLE "$REPO/.venv/bin/python" -c "import t2mjax; print(t2mjax.__file__)") \

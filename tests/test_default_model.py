@@ -1,4 +1,4 @@
-"""The packaged default model t2mjax-small: which bundle a command runs on (--bundle, then $T2MJAX_BUNDLE, then
+"""The packaged models and the default one: which bundle a command runs on (--bundle, then $T2MJAX_BUNDLE, then
 the default; a clear error without it), the packaged files (they load, the card lists what is there, the
 package data ships them) and the demo on it (the card's summary as the banner, the cleanup toggle)."""
 
@@ -62,7 +62,7 @@ def test_an_explicit_bundle_beats_the_environment_which_beats_the_default(instal
 
 
 def test_a_missing_default_model_is_a_clear_error(missing_default):
-    with pytest.raises(FileNotFoundError, match=r"default model t2mjax-small is not installed .*pass --bundle DIR"):
+    with pytest.raises(FileNotFoundError, match=rf"default model {default_model.NAME} is not installed .*pass --bundle DIR"):
         default_model.resolve(None)
 
 
@@ -105,33 +105,50 @@ def test_demo_runs_on_the_default_and_synthetic_asks_for_random_weights(installe
 
 # ---------------------------------------------------------------------- the packaged files
 
-def test_the_package_data_globs_ship_every_model_file():
+PACKAGED = sorted(default_model.PACKAGED)
+
+
+@pytest.mark.parametrize("name", PACKAGED)
+def test_the_package_data_globs_ship_every_model_file(name):
     patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["t2mjax"]
     shipped = {path for pattern in patterns for path in glob.glob(pattern, root_dir=PACKAGE, recursive=True)}
-    model_files = [path.relative_to(PACKAGE).as_posix() for path in default_model.DEFAULT_DIR.rglob("*")
-                   if path.is_file()]
-    assert {"weights/t2mjax-small/manifest.json", "weights/t2mjax-small/CARD.md"} <= set(model_files)
+    directory = default_model.model_dir(name)
+    model_files = [path.relative_to(PACKAGE).as_posix() for path in directory.rglob("*") if path.is_file()]
+    assert {f"weights/{name}/manifest.json", f"weights/{name}/CARD.md"} <= set(model_files)
     assert not [path for path in model_files if path not in shipped]
 
 
-def test_the_card_lists_exactly_the_bundle_files_and_their_sizes():
-    card = (default_model.DEFAULT_DIR / default_model.CARD).read_text(encoding="utf-8")
+@pytest.mark.parametrize("name", PACKAGED)
+def test_the_card_lists_exactly_the_bundle_files_and_their_sizes(name):
+    directory = default_model.model_dir(name)
+    card = (directory / default_model.CARD).read_text(encoding="utf-8")
     listed = _card_files(card)
-    on_disk = {path.relative_to(default_model.DEFAULT_DIR).as_posix(): path.stat().st_size
-               for path in default_model.DEFAULT_DIR.rglob("*") if path.is_file() and path.name != default_model.CARD}
+    on_disk = {path.relative_to(directory).as_posix(): path.stat().st_size
+               for path in directory.rglob("*") if path.is_file() and path.name != default_model.CARD}
     assert listed == on_disk
     assert sum(on_disk.values()) <= MAX_BYTES
-    assert default_model.summary(default_model.DEFAULT_DIR).startswith("t2mjax-small:")
+    assert default_model.summary(directory).startswith(f"{name}:")
 
 
 @pytest.mark.slow
-def test_the_default_model_is_a_text_table_bundle_that_loads_verified():
-    loaded = bundle.load_bundle(default_model.DEFAULT_DIR, verify=True)
+def test_the_apache_model_is_a_text_table_bundle_that_loads_verified():
+    loaded = bundle.load_bundle(default_model.model_dir("t2mjax-small"), verify=True)
     assert set(loaded.components) == {"text", "vq", "gpt", "controller"}
     captions = loaded.config("text").captions
     assert any(caption.startswith("A person is casually walking forward") for caption in captions)
     assert loaded.components["gpt"].meta["caption_features"]["kind"] == "seeded"
     assert loaded.config("gpt").clip_dim == loaded.config("text").width
+
+
+@pytest.mark.slow
+def test_the_captured_model_reads_minilm_from_its_package_and_loads_verified():
+    directory = default_model.model_dir("t2mjax-captured")
+    manifest = json.loads((directory / default_model.MANIFEST).read_text())
+    assert "minilm" not in {path.name for path in directory.iterdir()}  # the encoder is not copied in
+    loaded = bundle.load_bundle(directory, verify=True)
+    assert {"minilm", "vq", "gpt", "controller"} <= set(loaded.components), manifest
+    for part in ("gpt", "controller"):
+        assert loaded.components[part].meta["caption_features"]["kind"] == "minilm"
 
 
 # ---------------------------------------------------------------------- the demo on it

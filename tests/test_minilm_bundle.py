@@ -132,11 +132,11 @@ def test_minilm_features_need_a_minilm_encoder(clip_bundle):
 
 
 @pytest.mark.slow
-def test_the_packaged_default_model_keeps_its_nearest_caption_rule():
+def test_the_packaged_apache_model_keeps_its_nearest_caption_rule():
     from t2mjax.persistence import default_model
     from t2mjax.text import text_table
 
-    engine = Engine.load(default_model.DEFAULT_DIR)
+    engine = Engine.load(default_model.model_dir("t2mjax-small"))
     assert bundle.TEXT_ENCODER not in engine.bundle.manifest  # written before the field
     assert engine.text_kind == "text" and isinstance(engine.captions, text_table.TableEncoder)
     index, _ = engine.captions.match("a person walks forward")

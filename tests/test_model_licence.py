@@ -29,6 +29,9 @@ def test_model_names_a_packaged_model_and_beats_the_environment(monkeypatch, tmp
     with pytest.raises(ValueError, match="give one of them"):
         default_model.resolve(str(tmp_path), model="t2mjax-small")
     monkeypatch.setattr(default_model, "DEFAULT_DIR", tmp_path / "not-installed")
+    with pytest.raises(FileNotFoundError, match=rf"--model {default_model.NAME}: the packaged model is not installed"):
+        default_model.resolve(None, model=default_model.NAME)
+    monkeypatch.setattr(default_model, "MODELS_DIR", tmp_path)  # the others live under MODELS_DIR
     with pytest.raises(FileNotFoundError, match=r"--model t2mjax-small: the packaged model is not installed"):
         default_model.resolve(None, model="t2mjax-small")
 

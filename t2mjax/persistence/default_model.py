@@ -27,9 +27,13 @@ class PackagedModel:
 
 
 PACKAGED = {model.name: model for model in (
+    # Trained on captured motion (CC BY-NC 4.0 data: the weights carry its non-commercial terms); the default.
+    PackagedModel("t2mjax-captured", "CC-BY-NC-4.0", "Bandai Namco Research Inc., Bandai-Namco-Research-Motiondataset "
+                                                     "(Kobayashi et al. 2023, arXiv 2306.08861)"),
+    # Trained on the Apache-2.0 Kimodo example clips: for uses the non-commercial clause rules out.
     PackagedModel("t2mjax-small", "Apache-2.0", "NVIDIA (the Kimodo example clips); t2mjax contributors"),
 )}
-DEFAULT = "t2mjax-small"
+DEFAULT = "t2mjax-captured"
 NAME = DEFAULT
 DEFAULT_DIR = MODELS_DIR / NAME
 CARD = "CARD.md"
