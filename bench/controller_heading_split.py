@@ -15,36 +15,25 @@ import collections
 import json
 import sys
 
-import jax
 import numpy as np
 
+from bench import controller_run
 from t2mjax.geometry import angles, metrics
-from t2mjax.persistence import components
 from t2mjax import controller as ctrl
-from train import controller_config, controller_eval, data, holdout
-from train.controller_captions import CACHE, CaptionTable
 
 
 def measure(run_dir, dataset_dir):
-    component = components.load(f"{run_dir}/controller", kind="controller")
-    with open(f"{run_dir}/config.json") as handle:
-        config = json.load(handle)
-    tcfg = controller_config.TrainConfig.from_dict(config["train"])
-    with np.load(f"{run_dir}/{CACHE}", allow_pickle=False) as cached:
-        table = CaptionTable(str(cached["kind"]), list(cached["texts"]), cached["features"])
-    dataset, _ = holdout.open_dataset(dataset_dir)
-    rows = controller_eval.eval_sets(tcfg, table, config["seed"], dataset, holdout.HELD_OUT)["held_out"]
-    T = tcfg.window
-    out = ctrl.rollout(component.variables, component.config, rows["caption"], rows["waypoints"], rows["mask"], T,
-                       num_steps=T)
+    run = controller_run.load(run_dir, dataset_dir)
+    rows, dataset, T = run.rows, run.dataset, run.window
+    out = ctrl.rollout(run.component.variables, run.component.config, rows["caption"], rows["waypoints"],
+                       rows["mask"], T, num_steps=T)
     facing = (out.head + out.delta)[:, :T]
     heading = np.asarray(metrics.heading_error(facing, rows["facing"][:, :T]))
     jitter = np.asarray(metrics.jitter(facing))
     travels = np.asarray(angles.travels(rows["path"]))
     labels = {clip["id"]: clip.get("labels", {}).get("content", "?") for clip in dataset.clips}
-    clips = data.fixed_windows(dataset, holdout.HELD_OUT, T, tcfg.real_stride)["clip"]
     by_label = collections.defaultdict(list)
-    for clip, error, moves in zip(clips, heading, travels):
+    for clip, error, moves in zip(run.clips, heading, travels):
         by_label[labels[clip]].append((error, moves))
     parts = {"all": np.ones_like(travels), "travelling": travels, "standing": ~travels}
     return {

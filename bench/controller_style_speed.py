@@ -22,35 +22,22 @@ import sys
 
 import numpy as np
 
+from bench import controller_run
 from t2mjax import controller as ctrl
 from t2mjax.geometry import angles
-from t2mjax.persistence import components
-from train import controller_config, controller_eval, data, holdout
-from train.controller_captions import CACHE, CaptionTable
-
-FPS = 30.0
-HEADING_LOOKAHEAD_M = 0.2  # the start heading: towards the first GT point this far from the start
+from train import data, waypoints
 
 
-def mean_speed(path_NT2):
+def mean_speed(path_NT2, fps):
     """[N] mean ground speed (m/s) of each path."""
     steps = np.linalg.norm(np.diff(path_NT2, axis=1), axis=-1)
-    return steps.sum(axis=1) / ((path_NT2.shape[1] - 1) / FPS)
+    return steps.sum(axis=1) / ((path_NT2.shape[1] - 1) / fps)
 
 
-def start_heading(path_NT2):
-    """[N] psi towards the first point at least HEADING_LOOKAHEAD_M from the start (the last point otherwise)."""
-    offsets = path_NT2 - path_NT2[:, :1]
-    far = np.linalg.norm(offsets, axis=-1) >= HEADING_LOOKAHEAD_M
-    index = np.where(far.any(axis=1), far.argmax(axis=1), path_NT2.shape[1] - 1)
-    target = offsets[np.arange(len(index)), index]
-    return np.arctan2(target[:, 1], target[:, 0])
-
-
-def _rollout_speed(component, caption, waypoints, mask, T, heading=None):
-    out = ctrl.rollout(component.variables, component.config, caption, waypoints, mask, T, num_steps=T,
+def _rollout_speed(component, caption, waypoints_NK3, mask, T, heading=None):
+    out = ctrl.rollout(component.variables, component.config, caption, waypoints_NK3, mask, T, num_steps=T,
                        start_heading_B=heading)
-    return mean_speed(np.asarray(out.P)[:, :T])
+    return mean_speed(np.asarray(out.P)[:, :T], component.config.fps)
 
 
 def engine_speeds(bundle_dir, captions, T):
@@ -67,31 +54,25 @@ def engine_speeds(bundle_dir, captions, T):
     speeds = {}
     for caption, clip in zip(captions, clips):
         path, _ = data.path_and_facing(clip.features[:max(int(clip.valid_len), 2)])
-        speeds[caption] = float(mean_speed(path[None])[0])
+        speeds[caption] = float(mean_speed(path[None], engine.fps)[0])
     return speeds
 
 
 def measure(run_dir, dataset_dir, bundle_dir=None):
-    component = components.load(f"{run_dir}/controller", kind="controller")
-    with open(f"{run_dir}/config.json") as handle:
-        config = json.load(handle)
-    tcfg = controller_config.TrainConfig.from_dict(config["train"])
-    with np.load(f"{run_dir}/{CACHE}", allow_pickle=False) as cached:
-        table = CaptionTable(str(cached["kind"]), list(cached["texts"]), cached["features"])
-    dataset, _ = holdout.open_dataset(dataset_dir)
-    T = tcfg.window
-    rows = controller_eval.eval_sets(tcfg, table, config["seed"], dataset, holdout.HELD_OUT)["held_out"]
-    clips = data.fixed_windows(dataset, holdout.HELD_OUT, T, tcfg.real_stride)["clip"]
+    run = controller_run.load(run_dir, dataset_dir)
+    rows, component, dataset, T = run.rows, run.component, run.dataset, run.window
     moving = np.asarray(angles.travels(rows["path"]))
-    path = np.asarray(rows["path"])[moving]
+    path, facing = np.asarray(rows["path"])[moving], np.asarray(rows["facing"])[moving]
     caption = np.asarray(rows["caption"])[moving]
-    timed = _rollout_speed(component, caption, rows["waypoints"][moving], rows["mask"][moving], T)
-    start = np.zeros((len(path), 1, 3), np.float32)  # (frame 0, x 0, z 0): the window's own start
-    free = _rollout_speed(component, caption, start, np.ones((len(path), 1), bool), T, start_heading(path))
-    gt = mean_speed(path)
+    timed_waypoints, timed_mask = rows["waypoints"][moving], rows["mask"][moving]
+    timed = _rollout_speed(component, caption, timed_waypoints, timed_mask, T)
+    # Free: the trainer's free rows (train/controller_batches.py), the start waypoint and the GT start heading.
+    start, start_mask = waypoints.start_only(timed_waypoints, timed_mask, path, np.ones(len(path), bool))
+    free = _rollout_speed(component, caption, start, start_mask, T, waypoints.start_heading(path, facing))
+    gt = mean_speed(path, component.config.fps)
     styles = {clip["id"]: clip.get("labels", {}).get("style", "?") for clip in dataset.clips}
     by_style = collections.defaultdict(list)
-    for clip, text, row in zip(np.asarray(clips)[moving], caption, zip(gt, timed, free)):
+    for clip, text, row in zip(np.asarray(run.clips)[moving], caption, zip(gt, timed, free)):
         by_style[styles[clip]].append((text, *row))
     engine = engine_speeds(bundle_dir, caption, T) if bundle_dir else {}
     figures = {}
