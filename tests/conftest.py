@@ -14,6 +14,13 @@ EXAMPLES = SHARED / "data" / "kimodo-soma30-examples"
 CLIP_NAMES = sorted(p.name for p in EXAMPLES.glob("0*") if (p / "motion.npz").exists())
 
 
+def pytest_configure(config):
+    """Several test modules read the shared clips at import: without them, one clear error instead of dozens."""
+    if not EXAMPLES.is_dir():
+        raise pytest.UsageError(f"shared example clips not found at {EXAMPLES}: lay shared/ beside the checkout "
+                                f"(as CI does) or set T2MJAX_SHARED")
+
+
 @pytest.fixture(scope="session")
 def examples_dir():
     if not EXAMPLES.is_dir():
