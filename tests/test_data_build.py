@@ -93,16 +93,21 @@ def test_second_build_re_encodes_only_the_changed_source(copied):
     unchanged = build.build_dataset([root], out, batch_size=BATCH)
     assert unchanged.encoded == [] and len(unchanged.reused) == 8
     meta_path = root / "06_root_waypoints" / "meta.json"
-    meta = json.loads(meta_path.read_text())
+    original = meta_path.read_text()
+    meta = json.loads(original)
     meta["text"] = "A person dances hip hop while moving around"
-    meta_path.write_text(json.dumps(meta))
-    changed = build.build_dataset([root], out, batch_size=BATCH)
-    assert changed.encoded == ["clips/06_root_waypoints"] and len(changed.reused) == 7
-    after = {p.name: p.stat().st_mtime_ns for p in (out / store.ARRAYS_DIR).glob("*.npy")}
-    assert len(after) == 8 and len(set(after) - set(before)) == 1  # one new array, the stale one removed
-    assert all(after[name] == before[name] for name in set(after) & set(before))
-    dataset = store.MotionDataset(out)
-    assert _by_id(dataset)["clips/06_root_waypoints"][1]["captions"][0]["text"] == meta["text"]
+    try:
+        meta_path.write_text(json.dumps(meta))
+        changed = build.build_dataset([root], out, batch_size=BATCH)
+        assert changed.encoded == ["clips/06_root_waypoints"] and len(changed.reused) == 7
+        after = {p.name: p.stat().st_mtime_ns for p in (out / store.ARRAYS_DIR).glob("*.npy")}
+        assert len(after) == 8 and len(set(after) - set(before)) == 1  # one new array, the stale one removed
+        assert all(after[name] == before[name] for name in set(after) & set(before))
+        dataset = store.MotionDataset(out)
+        assert _by_id(dataset)["clips/06_root_waypoints"][1]["captions"][0]["text"] == meta["text"]
+    finally:  # the module's other tests read this build: the shared caption comes back
+        meta_path.write_text(original)
+        assert build.build_dataset([root], out, batch_size=BATCH).encoded == ["clips/06_root_waypoints"]
 
 
 @pytest.mark.slow
