@@ -22,6 +22,7 @@ from jaxtyping import Array, Bool, Float
 
 from t2mjax.geometry import angles
 from t2mjax.core.attention import attend
+from t2mjax.core import shapes
 from t2mjax.core.config import DictConfig
 from t2mjax.core.numerics import safe_norm
 
@@ -306,7 +307,7 @@ def init(key, cfg):
 
 def abstract(cfg):
     """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
-    return jax.eval_shape(lambda key: init(key, cfg), jax.random.key(0))
+    return shapes.init_shapes(init, cfg)
 
 
 def num_parameters(params):

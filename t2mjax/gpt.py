@@ -23,6 +23,7 @@ from jaxtyping import Array, Float, Int
 
 from t2mjax.nn import kv_cache, sampling
 from t2mjax.core.attention import attend
+from t2mjax.core import shapes
 from t2mjax.core.config import DictConfig
 
 LAYER_NORM_EPS = 1e-5  # torch's default; Flax's is 1e-6
@@ -214,7 +215,7 @@ def init(key, cfg):
 
 def abstract(cfg):
     """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
-    return jax.eval_shape(functools.partial(init, cfg=cfg), jax.random.key(0))
+    return shapes.init_shapes(init, cfg)
 
 
 def init_cache(cfg, batch, dtype=jnp.float32):

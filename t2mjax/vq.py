@@ -25,6 +25,7 @@ import numpy as np
 from t2mjax.core import buckets
 from t2mjax.nn import vq_quantizer
 from t2mjax.nn.conv1d import Conv1D
+from t2mjax.core import shapes
 from t2mjax.core.config import DictConfig
 from t2mjax.nn.vq_quantizer import QUANTIZERS
 
@@ -271,7 +272,7 @@ def init(key, cfg):
 
 def abstract(cfg):
     """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
-    return jax.eval_shape(lambda key: init(key, cfg), jax.random.key(0))
+    return shapes.init_shapes(init, cfg)
 
 
 def inference_variables(variables):

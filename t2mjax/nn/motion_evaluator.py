@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from t2mjax.geometry import motion
+from t2mjax.core import shapes
 from t2mjax.core.config import DictConfig
 
 ROOT_DIMS = 5  # 369 dims 0:5: smoothed root x, y, z and heading (cos, sin)
@@ -81,7 +82,7 @@ def init(key, cfg):
 
 
 def abstract(cfg):
-    return jax.eval_shape(lambda: init(jax.random.PRNGKey(0), cfg))
+    return shapes.init_shapes(init, cfg)
 
 
 def apply(variables, cfg, windows_BW369):

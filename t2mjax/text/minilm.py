@@ -22,6 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 
 from t2mjax.core import buckets
 from t2mjax.core.attention import attend
+from t2mjax.core import shapes
 from t2mjax.core.config import DictConfig
 
 PRECISIONS = ("default", "high", "highest")
@@ -175,7 +176,7 @@ def init(key, cfg):
 
 def abstract(cfg):
     """ShapeDtypeStructs of `init`'s tree: what converters and loaders validate against."""
-    return jax.eval_shape(functools.partial(init, cfg=cfg), jax.random.key(0))
+    return shapes.init_shapes(init, cfg)
 
 
 @functools.partial(jax.jit, static_argnums=1)
