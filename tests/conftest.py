@@ -1,6 +1,8 @@
 import gc
 import os
 import pathlib
+import shutil
+import tempfile
 
 import jax
 import pytest
@@ -10,6 +12,8 @@ pytest_plugins = ["tests.module_calls"]  # --every-module-called: the fast tier'
 REPO = pathlib.Path(__file__).resolve().parents[1]
 # CI lays shared/ beside the clone; T2MJAX_SHARED points elsewhere when needed.
 SHARED = pathlib.Path(os.environ.get("T2MJAX_SHARED", REPO.parent / "shared"))
+# Compilations shorter than this are not worth a disk write and a read back.
+MIN_CACHED_COMPILE_SECS = os.environ.get("T2MJAX_TEST_MIN_CACHED_COMPILE_SECS", "0.1")
 EXAMPLES = SHARED / "data" / "kimodo-soma30-examples"
 CLIP_NAMES = sorted(p.name for p in EXAMPLES.glob("0*") if (p / "motion.npz").exists())
 
@@ -19,6 +23,54 @@ def pytest_configure(config):
     if not EXAMPLES.is_dir():
         raise pytest.UsageError(f"shared example clips not found at {EXAMPLES}: lay shared/ beside the checkout "
                                 f"(as CI does) or set T2MJAX_SHARED")
+    _share_compiled_code(config)
+    _compile_quickly()
+
+
+def _share_compiled_code(config):
+    """One persistent compilation cache for the whole run: the xdist workers, the command-line tests' child
+    interpreters and each process after it drops its in-memory executables (below) load what any of them compiled,
+    instead of compiling the same tiny engine again. The controller (or a lone process) makes the folder; workers
+    and children inherit it through the environment. A developer's own JAX_COMPILATION_CACHE_DIR is used as it is."""
+    if os.environ.get("T2MJAX_TEST_COMPILE_CACHE", "1") == "0":
+        return
+    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+        folder = tempfile.mkdtemp(prefix="t2mjax-test-jax-cache-")
+        os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+        os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", MIN_CACHED_COMPILE_SECS)
+        config._t2mjax_made_cache = folder  # removed at the end of the run by the process that made it
+    jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs",
+                      float(os.environ.get("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", MIN_CACHED_COMPILE_SECS)))
+
+
+def _compile_quickly():
+    """The suite compiles thousands of small programs that then run for milliseconds, so XLA's optimisation passes
+    cost more than they save: compile with most of them off (measured in bench/results/test_tiers.md). Numbers stay
+    within every tolerance; T2MJAX_TEST_FULL_OPTIMISATION=1 runs the suite as users' programs compile."""
+    if os.environ.get("T2MJAX_TEST_FULL_OPTIMISATION") == "1":
+        return
+    os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")  # the command-line tests' child interpreters
+    jax.config.update("jax_disable_most_optimizations", os.environ["JAX_DISABLE_MOST_OPTIMIZATIONS"] == "1")
+
+
+def pytest_unconfigure(config):
+    folder = getattr(config, "_t2mjax_made_cache", None)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
+        del os.environ["JAX_COMPILATION_CACHE_DIR"]
+
+
+@pytest.fixture(scope="module")
+def users_compile_options():
+    """XLA's optimisations on, as users' programs compile, for the rest of a module: for the figures calibrated
+    on them (a float32 rounding tolerance between two compilations, a training loss after tens of steps)."""
+    previous = jax.config.read("jax_disable_most_optimizations")
+    jax.config.update("jax_disable_most_optimizations", False)
+    jax.clear_caches()  # the option is not in jit's cache key: programs compiled before must compile again
+    yield
+    jax.config.update("jax_disable_most_optimizations", previous)
+    jax.clear_caches()
 
 
 @pytest.fixture(scope="session")
@@ -51,24 +103,9 @@ def single_torch_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(autouse=True, scope="session")
-def _child_processes_share_compiled_code(tmp_path_factory):
-    """The command-line tests' child interpreters compile the same tiny engine again and again: a persistent
-    compilation cache named in the environment they inherit lets each load what an earlier one compiled. This
-    process read its jax config at import, so it keeps no such cache and its compile counts are unchanged."""
-    if "JAX_COMPILATION_CACHE_DIR" in os.environ:  # the developer's own cache: left as it is
-        yield
-        return
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(tmp_path_factory.mktemp("jax-compilation-cache"))
-    try:
-        yield
-    finally:
-        del os.environ["JAX_COMPILATION_CACHE_DIR"]
-
-
 # Past this resident size (GB) the compiled executables are dropped after a test module; below it they are kept, so
 # that the modules sharing the tiny bundle's engine passes compile them once per run instead of once each.
-CACHE_LIMIT_GB = float(os.environ.get("T2MJAX_TEST_CACHE_GB", "3"))
+CACHE_LIMIT_GB = float(os.environ.get("T2MJAX_TEST_CACHE_GB", "5"))
 
 
 def _resident_gb():

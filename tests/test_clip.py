@@ -131,6 +131,7 @@ def test_parameter_tree_mirrors_openai_names():
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("users_compile_options")  # the 1e-6 tolerance holds for XLA's optimised program
 def test_jit_equals_no_jit():
     params = clip.init(jax.random.PRNGKey(0), TINY)
     ids = _random_ids(TINY, batch=3, seed=6)

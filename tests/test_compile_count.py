@@ -1,9 +1,9 @@
 """No recompilation inside the buckets: after a warm-up that visits every frame bucket, 50 generations that vary
 the caption, the waypoint count (1 to 16) and T (20 to 600) compile nothing.
 
-Two independent counts: XLA backend compilations seen through jax.monitoring (every jit and every eager op
-that compiles, anywhere in the process; the warm-up checks that the listener sees the engine's), and the
-engine's own signatures (its distinct jitted calls).
+Two independent counts: compilations seen through jax.monitoring (XLA backend compiles and loads from the test
+run's persistent cache, of every jit and every eager op anywhere in the process; the warm-up checks that the
+listener sees the engine's), and the engine's own signatures (its distinct jitted calls).
 The tiny synthetic bundle keeps each compilation short; the test is about shapes, not sizes.
 """
 
@@ -14,27 +14,15 @@ import pytest
 from t2mjax.core import buckets
 from t2mjax.geometry import constraints
 from t2mjax.runtime.engine import Engine
+from tests import compile_events
 from tests.synthetic_assets import session_bundle
 
 # Slow tier: a compile-count test.
 pytestmark = pytest.mark.slow
 
-BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
 GENERATIONS = 50
 T_RANGE = (20, 600)
 WAYPOINT_RANGE = (1, 16)
-
-
-class CompileEvents:
-    """Counts XLA backend compilations while active (a jax.monitoring duration listener)."""
-
-    def __init__(self):
-        self.count = 0
-        self.active = False
-
-    def __call__(self, event, duration_secs, **kwargs):
-        if self.active and event == BACKEND_COMPILE_EVENT:
-            self.count += 1
 
 
 @pytest.fixture(scope="module")
@@ -44,10 +32,8 @@ def engine(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def events():
-    listener = CompileEvents()
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    yield listener
-    jax.monitoring.unregister_event_duration_listener(listener)
+    with compile_events.listening(compile_events.CompileCount(active=False)) as counter:
+        yield counter
 
 
 def _waypoints(rng, T, count, reach):

@@ -1,6 +1,6 @@
 """No recompilation across the cases of a bucket: after one evaluation, a second one with other clips, captions,
-modes, seeds, window starts and waypoint counts, in the same bucket, compiles nothing (XLA backend
-compilations counted through jax.monitoring, as in tests/test_compile_count.py)."""
+modes, seeds, window starts and waypoint counts, in the same bucket, compiles nothing
+(compilations counted through jax.monitoring, as in tests/test_compile_count.py)."""
 
 import jax
 import numpy as np
@@ -9,6 +9,7 @@ import pytest
 from t2mjax.evaluation import batches
 from t2mjax.evaluation import cases as cases_io
 from t2mjax.evaluation import runner
+from tests import compile_events
 from tests.eval_helpers import clip_dataset, tiny_controller_dir
 
 # Slow tier: a compile-count test.
@@ -16,18 +17,6 @@ pytestmark = pytest.mark.slow
 
 FRAMES = 64
 SYSTEMS = ["gt", "recompose-gt", "controller", "naive"]
-BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"  # jax._src.dispatch.BACKEND_COMPILE_EVENT
-
-
-class CompileEvents:
-    """Counts XLA backend compilations while active (a jax.monitoring duration listener)."""
-
-    def __init__(self):
-        self.count, self.active = 0, False
-
-    def __call__(self, event, duration_secs, **kwargs):
-        if self.active and event == BACKEND_COMPILE_EVENT:
-            self.count += 1
 
 
 @pytest.fixture(scope="module")
@@ -41,10 +30,8 @@ def setup(examples_dir, tmp_path_factory):
 
 @pytest.fixture()
 def events():
-    listener = CompileEvents()
-    jax.monitoring.register_event_duration_secs_listener(listener)
-    yield listener
-    jax.monitoring.unregister_event_duration_listener(listener)
+    with compile_events.listening(compile_events.CompileCount(active=False)) as counter:
+        yield counter
 
 
 def _cases(dataset, clips, modes, seed):

@@ -12,6 +12,7 @@ from t2mjax import vq
 from t2mjax.runtime.engine import Engine
 from t2mjax.runtime.streaming import StreamChunk, StreamPath
 from t2mjax.testing.synthetic import build_synthetic_bundle
+from tests.compile_events import counting_compiles
 
 CAPTION = "a person walks forward"
 WAYPOINTS = "0,0,0;100,1.5,4;199,0,8"
@@ -120,21 +121,19 @@ def test_streamed_frames_equal_generate_through_follow_up_rounds(engine, scale):
 def test_no_compilation_between_chunks(engine):
     # Count XLA compilations while the chunks of a stream come out: a new frame bucket (128) with follow-up
     # rounds, so every piece compiles for the first time in this stream, before its first chunk or never.
-    compiles = []
-    listener = lambda event, duration, **kwargs: compiles.append(event) if "backend_compile" in event else None  # noqa: E731
-    jax.monitoring.register_event_duration_secs_listener(listener)
     std = engine.weights.std
     try:
-        _root_speed_scaled(engine, 0.1)
-        stream = engine.stream(CAPTION, constraints.parse_waypoints("0,0,0;119,1,3"), 120, jax.random.PRNGKey(5), chunk=20)
-        next(stream), next(stream)
-        before = len(compiles)
-        rest = list(stream)
-        assert rest[-1].clip.follow_up_rounds >= 1
-        assert len(compiles) == before
+        with counting_compiles() as compiles:
+            _root_speed_scaled(engine, 0.1)
+            stream = engine.stream(CAPTION, constraints.parse_waypoints("0,0,0;119,1,3"), 120, jax.random.PRNGKey(5),
+                                   chunk=20)
+            next(stream), next(stream)
+            before = compiles.count
+            rest = list(stream)
+            assert rest[-1].clip.follow_up_rounds >= 1
+            assert compiles.count == before
     finally:
         engine.weights = engine.weights.replace(std=std)
-        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 @pytest.mark.slow

@@ -11,8 +11,8 @@ from tests import body_data
 from train import loop, optim, vq_features
 from train import vq as train_vq
 
-# Slow tier: training loops.
-pytestmark = pytest.mark.slow
+# Slow tier: training loops. The loss-drop figure was calibrated on users' compile options.
+pytestmark = [pytest.mark.slow, pytest.mark.usefixtures("users_compile_options")]
 
 FAST = optim.OptimConfig(lr=1e-2, b1=0.9, b2=0.99, weight_decay=0.0, warm_up_iter=3, milestones=(30,), gamma=0.5)
 STEPS, HALF = 40, 20
