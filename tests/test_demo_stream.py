@@ -22,6 +22,8 @@ def app(tmp_path_factory, tiny_bundle):
     demo = server.start(None, host="127.0.0.1", port=0, export_dir=tmp_path_factory.mktemp("exports"),
                         verbose=False, cache=cache, stream=True)
     try:
+        # Checked here, before any test flips it: the tests run in any order.
+        assert demo.stream_toggle.value is True, "server.start(stream=True) must tick the stream box"
         yield demo
     finally:
         server.stop(demo)
@@ -36,7 +38,6 @@ def _generate(app, stream, frames):
 
 @pytest.mark.slow
 def test_stream_items_come_path_first_then_growing_frames_then_the_clip(app):
-    assert app.stream_toggle.value is True  # server.start(stream=True) ticks the box
     rows = np.array([[0, 0.0, 0.0], [60, 0.5, 2.0], [119, 0.0, 4.0]])
     items = list(app.engine.stream("a person walks forward", rows, 120, SEED, chunk=30))
     kinds = [kind for kind, _ in items]

@@ -68,8 +68,10 @@ def test_no_recompilation_within_a_bucket_and_caption_cache(engine, batch_result
     before = engine.signatures
     jit_cache = pipeline.first_pass_jit._cache_size()
     misses = engine.cache_misses
+    # No other test of this module encodes these captions (but the two from batch_result), so the cache counts
+    # below hold whatever order the module's tests run in.
     variations = [
-        (["a person crawls", "walk", "a person walks forward", "x y z"], ["0,0,0", "0,0,0;10,1,1;20,2,2;30,3,3",
+        (["a person crawls", "amble", "a person walks forward", "x y z"], ["0,0,0", "0,0,0;10,1,1;20,2,2;30,3,3",
                                                                           "5,0,0;6,0,1", "0,1,1;255,0,0"], 256),
         (["someone runs", "a person jogs", "two", "three"], ["0,0,0;129,3,3"] * 4, [130, 140, 150, 160]),
         (["a", "b", "c", "d"], ["0,0,0;1,0,0.1;2,0,0.2;3,0,0.3;4,0,0.4;5,0,0.5;6,0,0.6;7,0,0.7;8,0,0.8;9,0,0.9;"
